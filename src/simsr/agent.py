@@ -1,0 +1,222 @@
+"""The SimSR + SAC agent: a LightningModule with manual optimisation.
+
+`training_step` is Algorithm 1 of the paper (one update); every line is one call deep.
+The networks and losses below it are plain PyTorch (`simsr.nn`, `simsr.objectives`).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from contextlib import nullcontext
+
+import lightning as L
+import numpy as np
+import torch
+import torch.nn.functional as F
+from omegaconf import DictConfig
+
+from simsr.nn.encoder import Projection, make_trunk
+from simsr.nn.sac import Actor, Critic
+from simsr.nn.utils import soft_update
+from simsr.objectives import Latents, build_objective
+
+
+class SimSRAgent(L.LightningModule):
+    """Encoder, momentum encoder, representation objective (with its dynamics ensemble),
+    tanh-Gaussian actor, twin critic and target critic, and the SAC temperature.
+
+    The online encoder is `trunk` (convs) + `projection` (linear, L2-normalised): the critic's
+    and the representation objective's. The actor reads the trunk's features detached and has
+    its own projection (official code). The momentum encoder (EMA of the online encoder) serves
+    both the SimSR targets and the target critic.
+    """
+
+    def __init__(self, obs_shape: tuple[int, ...], action_dim: int, cfg: DictConfig):
+        super().__init__()
+        self.automatic_optimization = False
+        self.cfg = cfg
+        enc = cfg.encoder
+
+        self.trunk = make_trunk(obs_shape, enc.num_layers, enc.num_filters, enc.state_hidden_dim)
+        self.projection = Projection(
+            self.trunk.repr_dim, cfg.latent_dim, enc.projection_hidden_dim, enc.normalize
+        )
+        self.momentum_trunk = _frozen_copy(self.trunk)
+        self.momentum_projection = _frozen_copy(self.projection)
+
+        self.actor = Actor(
+            self.trunk.repr_dim,
+            action_dim,
+            cfg.latent_dim,
+            cfg.hidden_dim,
+            cfg.actor.log_std_min,
+            cfg.actor.log_std_max,
+            enc.projection_hidden_dim,
+            enc.normalize,
+        )
+        self.critic = Critic(cfg.latent_dim, action_dim, cfg.hidden_dim)
+        self.critic_target = _frozen_copy(self.critic)
+
+        objective_kwargs = {k: v for k, v in cfg.objective.items() if k != "name"}
+        self.objective = build_objective(
+            cfg.objective.name, cfg.latent_dim, action_dim, cfg.discount, **objective_kwargs
+        )
+
+        self.log_alpha = torch.nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
+        self.target_entropy = -float(action_dim)
+        self.register_buffer("num_updates", torch.zeros((), dtype=torch.long))
+
+        self.channels_last = bool(cfg.channels_last) and len(obs_shape) == 3
+        if self.channels_last:
+            self.trunk.to(memory_format=torch.channels_last)
+            self.momentum_trunk.to(memory_format=torch.channels_last)
+
+    # ------------------------------------------------------------------ optimisers
+
+    def configure_optimizers(self):
+        o = self.cfg.optim
+        betas = tuple(o.betas)
+        groups = [
+            torch.optim.Adam(self.critic.parameters(), lr=o.critic_lr, betas=betas),
+            torch.optim.Adam(
+                [*self.trunk.parameters(), *self.projection.parameters()],
+                lr=o.encoder_lr,
+                betas=betas,
+            ),
+            torch.optim.Adam(self.actor.parameters(), lr=o.actor_lr, betas=betas),
+            torch.optim.Adam([self.log_alpha], lr=o.alpha_lr, betas=tuple(o.alpha_betas)),
+        ]
+        objective_params = list(self.objective.parameters())
+        if objective_params:
+            groups.append(
+                torch.optim.Adam(
+                    objective_params,
+                    lr=o.objective_lr,
+                    betas=betas,
+                    weight_decay=o.objective_weight_decay,
+                )
+            )
+        return groups
+
+    def _optimizers_by_role(self):
+        critic, encoder, actor, alpha, *objective = self.optimizers()
+        return critic, encoder, actor, alpha, objective
+
+    # ------------------------------------------------------------------ the update
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
+        """One update of Algorithm 1 (SimSR + SAC).
+
+        The critic loss, the SimSR loss and the dynamics NLL are computed from one encoder pass
+        and stepped together (each parameter group by its own Adam); the official code steps them
+        one after another, re-encoding in between. See docs/objectives.md.
+        """
+        critic_opt, encoder_opt, actor_opt, alpha_opt, objective_opt = self._optimizers_by_role()
+        update = int(self.num_updates)
+
+        features, next_features, latents = self.encode(batch)
+        critic_loss = self.critic_loss(latents, next_features, batch)  # train value function (SAC)
+        repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. 9, 5)
+        self.step([critic_opt, encoder_opt, *objective_opt], critic_loss + repr_loss)
+
+        if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
+            actor_loss, alpha_loss, actor_metrics = self.actor_loss(features.detach(), latents)
+            self.step([actor_opt, alpha_opt], actor_loss + alpha_loss)
+            metrics.update(actor_metrics)
+
+        if update % self.cfg.critic.target_update_every == 0:
+            self.update_targets()
+
+        self.num_updates += 1
+        metrics["critic_loss"] = critic_loss.detach()
+        metrics["alpha"] = self.alpha.detach()
+        return metrics
+
+    def encode(self, batch):
+        """Every encoder pass of one update, each run once on the batch it is needed for.
+
+        Returns the online trunk features of obs (with grad) and next_obs (no grad), and the
+        latents of both encoders (`Latents`).
+        """
+        obs, next_obs = self._as_input(batch["obs"]), self._as_input(batch["next_obs"])
+        with self.autocast():
+            features = self.trunk(obs)
+            with torch.no_grad():
+                next_features = self.trunk(next_obs)
+                momentum_features = self.momentum_trunk(torch.cat([obs, next_obs]))
+        features, next_features = features.float(), next_features.float()
+        z = self.projection(features)
+        with torch.no_grad():
+            z_next = self.projection(next_features)
+            z_hat, z_hat_next = self.momentum_projection(momentum_features.float()).chunk(2)
+        return features, next_features, Latents(z, z_next, z_hat, z_hat_next)
+
+    def critic_loss(self, latents: Latents, next_features: torch.Tensor, batch) -> torch.Tensor:
+        """Soft Bellman residual of both Q heads against the target critic (SAC)."""
+        with torch.no_grad():
+            next_action, next_log_prob, _ = self.actor(next_features, sample=True)
+            target_q1, target_q2 = self.critic_target(latents.z_hat_next, next_action)
+            target_v = torch.min(target_q1, target_q2) - self.alpha.detach() * next_log_prob
+            target_q = batch["reward"] + batch["discount"] * self.cfg.discount * target_v
+        q1, q2 = self.critic(latents.z, batch["action"])
+        return F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+
+    def actor_loss(self, features: torch.Tensor, latents: Latents):
+        """SAC policy loss on detached features, and the temperature loss towards -|A| entropy."""
+        action, log_prob, _ = self.actor(features, sample=True)
+        q1, q2 = self.critic(latents.z.detach(), action)
+        actor_loss = (self.alpha.detach() * log_prob - torch.min(q1, q2)).mean()
+        alpha_loss = (self.alpha * (-log_prob - self.target_entropy).detach()).mean()
+        metrics = {
+            "actor_loss": actor_loss.detach(),
+            "alpha_loss": alpha_loss.detach(),
+            "entropy": -log_prob.detach().mean(),
+        }
+        return actor_loss, alpha_loss, metrics
+
+    def update_targets(self):
+        """EMA targets: Q heads with tau 0.01, the momentum encoder with tau 0.05 (paper table)."""
+        soft_update(self.critic_target, self.critic, self.cfg.critic.target_tau)
+        soft_update(self.momentum_trunk, self.trunk, self.cfg.critic.encoder_tau)
+        soft_update(self.momentum_projection, self.projection, self.cfg.critic.encoder_tau)
+
+    def step(self, optimizers, loss: torch.Tensor):
+        for opt in optimizers:
+            opt.zero_grad(set_to_none=True)
+        self.manual_backward(loss)
+        for opt in optimizers:
+            opt.step()
+
+    # ------------------------------------------------------------------ acting
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.exp()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, sample: bool) -> np.ndarray:
+        """One action for one observation: sampled while collecting, tanh(mean) in evaluation."""
+        obs_t = self._as_input(torch.as_tensor(obs, device=self.device).unsqueeze(0))
+        with self.autocast():
+            features = self.trunk(obs_t)
+        action, _, mean_action = self.actor(features.float(), sample=sample)
+        chosen = action if sample else mean_action
+        return chosen[0].float().cpu().numpy()
+
+    def autocast(self):
+        if self.cfg.precision == "bf16":
+            return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
+        return nullcontext()
+
+    def _as_input(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.channels_last and obs.dim() == 4:
+            return obs.contiguous(memory_format=torch.channels_last)
+        return obs
+
+
+def _frozen_copy(module: torch.nn.Module) -> torch.nn.Module:
+    """A target network: a copy that only ever moves by EMA."""
+    target = copy.deepcopy(module)
+    target.requires_grad_(False)
+    return target
