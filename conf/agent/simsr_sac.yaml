@@ -31,6 +31,7 @@ optim:
   alpha_lr: 1.0e-4
   betas: [0.9, 0.999]
   alpha_betas: [0.5, 0.999]
+  fused: true                      # fused Adam kernels (same maths, faster)
 
 # Speed switches (each chosen by measurement; see README "Performance").
 precision: fp32        # fp32 | bf16 (autocast of the conv encoder)

@@ -71,32 +71,28 @@ class SimSRAgent(L.LightningModule):
         if self.channels_last:
             self.trunk.to(memory_format=torch.channels_last)
             self.momentum_trunk.to(memory_format=torch.channels_last)
+        if cfg.get("compile", False):
+            self._compile_hot_modules()
 
     # ------------------------------------------------------------------ optimisers
 
     def configure_optimizers(self):
         o = self.cfg.optim
-        betas = tuple(o.betas)
+
+        def adam(params, lr, betas=o.betas, weight_decay=0.0):
+            # fused: one kernel per step, ~10x faster than the default on CPU for the big layers
+            return torch.optim.Adam(params, lr=lr, betas=tuple(betas), weight_decay=weight_decay,
+                                    fused=bool(o.fused))
+
         groups = [
-            torch.optim.Adam(self.critic.parameters(), lr=o.critic_lr, betas=betas),
-            torch.optim.Adam(
-                [*self.trunk.parameters(), *self.projection.parameters()],
-                lr=o.encoder_lr,
-                betas=betas,
-            ),
-            torch.optim.Adam(self.actor.parameters(), lr=o.actor_lr, betas=betas),
-            torch.optim.Adam([self.log_alpha], lr=o.alpha_lr, betas=tuple(o.alpha_betas)),
+            adam(self.critic.parameters(), o.critic_lr),
+            adam([*self.trunk.parameters(), *self.projection.parameters()], o.encoder_lr),
+            adam(self.actor.parameters(), o.actor_lr),
+            adam([self.log_alpha], o.alpha_lr, betas=o.alpha_betas),
         ]
         objective_params = list(self.objective.parameters())
         if objective_params:
-            groups.append(
-                torch.optim.Adam(
-                    objective_params,
-                    lr=o.objective_lr,
-                    betas=betas,
-                    weight_decay=o.objective_weight_decay,
-                )
-            )
+            groups.append(adam(objective_params, o.objective_lr, weight_decay=o.objective_weight_decay))
         return groups
 
     def _optimizers_by_role(self):
@@ -105,16 +101,20 @@ class SimSRAgent(L.LightningModule):
 
     # ------------------------------------------------------------------ the update
 
-    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int):
-        """One update of Algorithm 1 (SimSR + SAC).
+    def training_step(self, dataloader_iter):
+        """One update of Algorithm 1 (SimSR + SAC), after the collector has recorded a step.
 
-        The critic loss, the SimSR loss and the dynamics NLL are computed from one encoder pass
-        and stepped together (each parameter group by its own Adam); the official code steps them
-        one after another, re-encoding in between. See docs/objectives.md.
+        The batch is drawn here, not prefetched by Lightning, so that it is sampled after the
+        latest transition was added (as in Algorithm 1) and a resumed run samples exactly what
+        the uninterrupted one would. The critic loss, the SimSR loss and the dynamics NLL are
+        computed from one encoder pass and stepped together (each parameter group by its own
+        Adam); the official code steps them one after another, re-encoding in between.
+        See docs/objectives.md.
         """
         critic_opt, encoder_opt, actor_opt, alpha_opt, objective_opt = self._optimizers_by_role()
         update = int(self.num_updates)
 
+        batch = self.sample_batch(dataloader_iter)  # B_i ~ D
         features, next_features, latents = self.encode(batch)
         critic_loss = self.critic_loss(latents, next_features, batch)  # train value function (SAC)
         repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. 9, 5)
@@ -132,6 +132,10 @@ class SimSRAgent(L.LightningModule):
         metrics["critic_loss"] = critic_loss.detach()
         metrics["alpha"] = self.alpha.detach()
         return metrics
+
+    def sample_batch(self, dataloader_iter) -> dict[str, torch.Tensor]:
+        batch, _, _ = next(dataloader_iter)
+        return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
     def encode(self, batch):
         """Every encoder pass of one update, each run once on the batch it is needed for.
@@ -203,6 +207,12 @@ class SimSRAgent(L.LightningModule):
         action, _, mean_action = self.actor(features.float(), sample=sample)
         chosen = action if sample else mean_action
         return chosen[0].float().cpu().numpy()
+
+    def _compile_hot_modules(self) -> None:
+        """torch.compile the conv trunks in place (``Module.compile``: parameter names and
+        state_dict keys stay as they are). Static shapes: one graph per (batch size, grad mode)."""
+        for module in (self.trunk, self.momentum_trunk):
+            module.compile(dynamic=False)
 
     def autocast(self):
         if self.cfg.precision == "bf16":

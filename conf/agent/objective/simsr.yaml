@@ -9,3 +9,6 @@ num_hidden_layers: 2
 log_std_min: -9.210340371976182   # log 1e-4
 log_std_max: 2.302585092994046    # log 10
 normalize_sample: true    # the paper's cos-bar normalises; official code does not (false)
+shared_trunk: false       # true (with hidden_dim=512): the official one-trunk-per-member layout
+reward_scale: 1.0         # multiplies r in |r_i - r_j|; 1.0 = the raw sum over the action repeat (official)
+dynamics_trains_encoder: true   # the NLL's input latent keeps its gradient (official)

@@ -2,3 +2,4 @@
 name: simsr_basic
 huber_delta: 1.0
 simsr_weight: 1.0
+reward_scale: 1.0         # multiplies r in |r_i - r_j|; 1.0 = the raw sum over the action repeat

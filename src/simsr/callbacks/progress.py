@@ -19,7 +19,7 @@ class FrameProgressBar(TQDMProgressBar):
         self.train_progress_bar.unit = "frame"
 
     def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx) -> None:
-        if (batch_idx + 1) % self.refresh_rate and not self.collector.done:
+        if self.collector.updates % self.refresh_rate and not self.collector.done:
             return
         bar = self.train_progress_bar
         bar.n = self.collector.frames

@@ -1,0 +1,65 @@
+"""`python -m simsr.train` end to end on the smoke experiment: real DMC, real Lightning loop."""
+
+import csv
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+from conftest import REPO
+
+SMOKE_FRAMES = 4000
+SMOKE_ACTION_REPEAT = 8
+
+
+def run_train(run_dir: Path, *overrides: str, timeout: int = 300) -> subprocess.CompletedProcess:
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    cmd = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", *overrides]
+    return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)
+
+
+def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
+    acc = EventAccumulator(str(run_dir / "tb"), size_guidance={"scalars": 0})
+    acc.Reload()
+    return {tag: [(e.step, e.value) for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]}
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("smoke")
+    result = run_train(run_dir, "experiment=smoke", "trainer.progress_bar=false")
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir
+
+
+def test_smoke_run_logs_losses_and_returns_against_frames(smoke_run):
+    tags = scalars(smoke_run)
+    for tag in ["train/critic_loss", "train/simsr_loss", "train/dynamics_nll", "train/actor_loss",
+                "train/alpha", "train/episode_return", "eval/return_mean", "eval/return_std"]:
+        assert tag in tags, f"{tag} missing; have {sorted(tags)}"
+    all_steps = [s for series in tags.values() for s, _ in series]
+    assert max(all_steps) == SMOKE_FRAMES
+    assert all(s % SMOKE_ACTION_REPEAT == 0 for s in all_steps), "x-axis must be environment frames"
+    # cartpole episodes are 1000 frames: 4 training episodes in 4000 frames
+    episode_frames = [s for s, _ in tags["train/episode_return"]]
+    assert episode_frames == [1000, 2000, 3000, 4000]
+    # losses are logged once per log_every_updates, all after the 100 seed steps (800 frames)
+    assert min(s for s, _ in tags["train/critic_loss"]) > 100 * SMOKE_ACTION_REPEAT
+
+
+def test_smoke_run_evaluates_on_schedule(smoke_run):
+    with open(smoke_run / "eval.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["frames"]) for r in rows] == [0, 2000, 4000]
+    assert all(int(r["episodes"]) == 2 for r in rows)
+    tags = scalars(smoke_run)
+    assert [s for s, _ in tags["eval/return_mean"]] == [0, 2000, 4000]
+    for row, (_, value) in zip(rows, tags["eval/return_mean"]):
+        assert float(row["return_mean"]) == pytest.approx(value, abs=1e-3)
+
+
+def test_smoke_run_keeps_its_config(smoke_run):
+    assert (smoke_run / ".hydra" / "config.yaml").exists()

@@ -1,0 +1,509 @@
+"""Time one update of the project's agent against an fp32 update written the official way.
+
+The project's update is the real code path: ``SimSRAgent.training_step`` run by a real
+Lightning ``Trainer`` (manual optimisation) over a fixed random batch, timed between the
+``on_train_batch_start`` and ``on_train_batch_end`` hooks. The reference is a plain fp32
+update with the official SimSR code's flow (CURL's codebase, see docs/reference): each loss
+encodes its own inputs, one after another, with its own optimiser:
+
+1. critic: actor encoder on next_obs, target critic encoder on next_obs (no grad), critic
+   encoder on obs (with grad); step the critic optimiser (which holds the encoder too);
+2. SimSR + dynamics: critic encoder on obs (with grad) for the dynamics input, on next_obs
+   for the NLL target, on obs again (with grad) for the SimSR loss, momentum encoder on obs
+   for the sampled next latent; step the encoder and dynamics optimisers;
+3. every 2 updates, actor + alpha: actor encoder and critic encoder on obs with the convs
+   detached;
+4. every 2 updates, EMA of the Q heads (0.01) and of the encoder (0.05).
+
+Both use the project's modules (``simsr.nn``, the configured objective's dynamics ensemble),
+built from the same composed config, so the architectures are identical. Updates alternate
+between the actor/target step and not, so every figure is per update over (even, odd) pairs.
+Variants (``--variants``) run in the same process, interleaved round by round with the
+reference; each round's ratio to the reference of that round is reported, and its median.
+
+    .venv/bin/python tools/bench_update.py                       # config defaults vs reference
+    .venv/bin/python tools/bench_update.py --variants default,fp32,bf16,bf16+cl,bf16+cl+compile
+    .venv/bin/python tools/bench_update.py --precision fp32 --channels-last false --profile 2
+
+A variant is ``default`` (the composed config, after ``--precision/--channels-last/--compile``
+and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``cl`` (channels_last),
+``compile``; what it does not name is off. The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import platform
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from lightning.pytorch.callbacks import Callback
+from torch.utils.data import DataLoader, IterableDataset
+
+import simsr  # noqa: F401  (MUJOCO_GL default)
+from simsr.agent import SimSRAgent
+from simsr.nn import Actor, Critic, Projection, make_trunk, soft_update
+from simsr.objectives import build_objective, simsr_loss
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG_DIR = str(REPO / "conf")
+UPDATES_PER_YEAR = {"500k frames, action repeat 8": 500_000 // 8 - 1000,
+                    "500k frames, action repeat 2": 500_000 // 2 - 1000}
+
+
+# --------------------------------------------------------------------------- config
+
+
+def compose(overrides):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=CONFIG_DIR, version_base="1.3"):
+        return hydra_compose(config_name="config", overrides=list(overrides))
+
+
+def switches_of(variant: str, defaults: dict) -> dict:
+    if variant == "default":
+        return dict(defaults)
+    tokens = set(variant.split("+"))
+    unknown = tokens - {"fp32", "bf16", "cl", "compile"}
+    if unknown or ("fp32" in tokens and "bf16" in tokens):
+        sys.exit(f"bench_update: bad variant {variant!r}; use default or e.g. bf16+cl+compile")
+    return {"precision": "bf16" if "bf16" in tokens else "fp32",
+            "channels_last": "cl" in tokens, "compile": "compile" in tokens}
+
+
+def switch_overrides(sw: dict) -> list[str]:
+    return [f"agent.precision={sw['precision']}", f"agent.channels_last={str(sw['channels_last']).lower()}",
+            f"agent.compile={str(sw['compile']).lower()}"]
+
+
+# --------------------------------------------------------------------------- data
+
+
+def random_batch(batch_size, obs_shape, action_dim, frame_channels, seed=0):
+    """uint8 pixels laid out as the replay buffer returns them: obs and next_obs are two
+    overlapping views of one (B, (F+1) C, H, W) gather."""
+    g = torch.Generator().manual_seed(seed)
+    c, h, w = obs_shape
+    frames = torch.randint(0, 256, (batch_size, c + frame_channels, h, w), dtype=torch.uint8, generator=g)
+    return {
+        "obs": frames[:, :c],
+        "next_obs": frames[:, frame_channels:],
+        "action": torch.rand(batch_size, action_dim, generator=g) * 2 - 1,
+        "reward": torch.rand(batch_size, 1, generator=g),
+        "discount": torch.ones(batch_size, 1),
+    }
+
+
+class FixedBatches(IterableDataset):
+    def __init__(self, batch):
+        self.batch = batch
+
+    def __iter__(self):
+        while True:
+            yield self.batch
+
+
+# --------------------------------------------------------------------------- ours
+
+
+class UpdateTimer(Callback):
+    """(update index, seconds) of each training step, hook to hook."""
+
+    def __init__(self):
+        self.times: list[tuple[int, float]] = []
+
+    def on_train_batch_start(self, trainer, agent, batch, batch_idx):
+        self._index = int(agent.num_updates)
+        self._start = time.perf_counter()
+
+    def on_train_batch_end(self, trainer, agent, outputs, batch, batch_idx):
+        self.times.append((self._index, time.perf_counter() - self._start))
+
+
+def fit_updates(agent, batch, updates, profiler=None):
+    timer = UpdateTimer()
+    trainer = L.Trainer(
+        accelerator="cpu", devices=1, max_epochs=1, limit_train_batches=updates, logger=False,
+        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+        num_sanity_val_steps=0, callbacks=[timer],
+    )
+    loader = DataLoader(FixedBatches(batch), batch_size=None, num_workers=0)
+    if profiler is None:
+        trainer.fit(agent, loader)
+    else:
+        with profiler:
+            trainer.fit(agent, loader)
+    return timer.times
+
+
+def pair_seconds(times):
+    """Per update, over complete (even, odd) pairs of consecutive updates."""
+    by_index = dict(times)
+    return [(by_index[i] + by_index[i + 1]) / 2 for i in sorted(by_index) if i % 2 == 0 and i + 1 in by_index]
+
+
+# --------------------------------------------------------------------------- reference
+
+
+class OfficialStyleUpdate:
+    """fp32, each loss encoding its own inputs, separate optimisers: the official flow."""
+
+    def __init__(self, obs_shape, action_dim, cfg):
+        enc, o = cfg.encoder, cfg.optim
+        betas = tuple(o.betas)
+        self.cfg = cfg
+        self.trunk = make_trunk(obs_shape, enc.num_layers, enc.num_filters, enc.state_hidden_dim)
+        self.projection = Projection(self.trunk.repr_dim, cfg.latent_dim, enc.projection_hidden_dim, enc.normalize)
+        self.critic = Critic(cfg.latent_dim, action_dim, cfg.hidden_dim)
+        # the actor's encoder: conv weights tied to the critic's (same trunk), its own fc
+        self.actor = Actor(self.trunk.repr_dim, action_dim, cfg.latent_dim, cfg.hidden_dim,
+                           cfg.actor.log_std_min, cfg.actor.log_std_max, enc.projection_hidden_dim, enc.normalize)
+        self.target_trunk = copy.deepcopy(self.trunk).requires_grad_(False)
+        self.target_projection = copy.deepcopy(self.projection).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        kwargs = {k: v for k, v in cfg.objective.items() if k != "name"}
+        self.objective = build_objective(cfg.objective.name, cfg.latent_dim, action_dim, cfg.discount, **kwargs)
+        self.dynamics = getattr(self.objective, "dynamics", None)
+        if self.dynamics is None:
+            sys.exit("bench_update: the reference update needs agent/objective=simsr (latent dynamics)")
+        self.log_alpha = torch.tensor(float(torch.log(torch.tensor(cfg.init_temperature))), requires_grad=True)
+        self.target_entropy = -float(action_dim)
+        encoder_params = [*self.trunk.parameters(), *self.projection.parameters()]
+        self.critic_opt = torch.optim.Adam([*encoder_params, *self.critic.parameters()], lr=o.critic_lr, betas=betas)
+        self.encoder_opt = torch.optim.Adam(encoder_params, lr=o.encoder_lr, betas=betas)
+        self.actor_opt = torch.optim.Adam([*self.trunk.parameters(), *self.actor.parameters()],
+                                          lr=o.actor_lr, betas=betas)
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=o.alpha_lr, betas=tuple(o.alpha_betas))
+        self.dynamics_opt = torch.optim.Adam(self.dynamics.parameters(), lr=o.objective_lr, betas=betas,
+                                             weight_decay=o.objective_weight_decay)
+        self.step_count = 0
+
+    def encode(self, obs, detach=False):
+        h = self.trunk(obs)
+        return self.projection(h.detach() if detach else h)
+
+    def update(self, batch):
+        cfg = self.cfg
+        obs, next_obs, action = batch["obs"], batch["next_obs"], batch["action"]
+        reward, discount = batch["reward"], batch["discount"]
+        alpha = self.log_alpha.exp()
+
+        # 1. critic
+        with torch.no_grad():
+            next_action, next_log_prob, _ = self.actor(self.trunk(next_obs))
+            tq1, tq2 = self.critic_target(self.target_projection(self.target_trunk(next_obs)), next_action)
+            target_q = reward + discount * cfg.discount * (torch.min(tq1, tq2) - alpha.detach() * next_log_prob)
+        q1, q2 = self.critic(self.encode(obs), action)
+        critic_loss = F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
+        self.critic_opt.zero_grad()
+        critic_loss.backward()
+        self.critic_opt.step()
+
+        # 2. SimSR + dynamics, re-encoding
+        h = self.encode(obs)
+        mu, log_std = self.dynamics(h, action)
+        next_h = self.encode(next_obs)  # built with grad, used detached (as the official code)
+        nll = (log_std + 0.5 * (next_h.detach() - mu).pow(2) * torch.exp(-2.0 * log_std)).mean()
+        z = self.encode(obs)
+        with torch.no_grad():
+            z_hat = self.target_projection(self.target_trunk(obs))
+            member = int(torch.randint(self.dynamics.num_members, ()).item())
+            s_next = self.dynamics.sample(z_hat, action, member)
+            if cfg.objective.get("normalize_sample", True):
+                s_next = F.normalize(s_next, dim=-1)
+        repr_loss = simsr_loss(z, s_next, reward, cfg.discount, cfg.objective.huber_delta) + nll
+        self.encoder_opt.zero_grad()
+        self.dynamics_opt.zero_grad()
+        repr_loss.backward()
+        self.encoder_opt.step()
+        self.dynamics_opt.step()
+
+        # 3. actor and alpha, re-encoding with detached convs
+        if self.step_count % cfg.actor.update_every == 0:
+            action_pi, log_prob, _ = self.actor(self.trunk(obs).detach())
+            aq1, aq2 = self.critic(self.encode(obs, detach=True), action_pi)
+            actor_loss = (alpha.detach() * log_prob - torch.min(aq1, aq2)).mean()
+            self.actor_opt.zero_grad()
+            actor_loss.backward()
+            self.actor_opt.step()
+            alpha_loss = (self.log_alpha.exp() * (-log_prob - self.target_entropy).detach()).mean()
+            self.alpha_opt.zero_grad()
+            alpha_loss.backward()
+            self.alpha_opt.step()
+
+        # 4. targets
+        if self.step_count % cfg.critic.target_update_every == 0:
+            soft_update(self.critic_target, self.critic, cfg.critic.target_tau)
+            soft_update(self.target_trunk, self.trunk, cfg.critic.encoder_tau)
+            soft_update(self.target_projection, self.projection, cfg.critic.encoder_tau)
+        self.step_count += 1
+
+    def run(self, batch, updates):
+        times = []
+        for _ in range(updates):
+            index = self.step_count
+            start = time.perf_counter()
+            self.update(batch)
+            times.append((index, time.perf_counter() - start))
+        return times
+
+
+# --------------------------------------------------------------------------- machine
+
+
+def cpu_info() -> dict:
+    model, flags = platform.processor() or platform.machine(), set()
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name") and model in ("", platform.machine(), platform.processor()):
+                    model = line.split(":", 1)[1].strip()
+                elif line.startswith("flags"):
+                    flags = set(line.split(":", 1)[1].split())
+    except OSError:
+        pass
+    return {
+        "cpu": model,
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "torch": torch.__version__,
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "amx_bf16": "amx_bf16" in flags,
+        "avx512_bf16": "avx512_bf16" in flags,
+        "mkldnn_bf16": bool(getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)()),
+    }
+
+
+# --------------------------------------------------------------------------- profile
+
+
+def profile(agent, batch, updates, top):
+    """torch.profiler over `updates` real training steps; forward time attributed per module."""
+    from torch.profiler import ProfilerActivity, record_function
+    from torch.profiler import profile as torch_profile
+
+    handles, stack = [], []
+    for name in ["trunk", "momentum_trunk", "projection", "momentum_projection", "actor", "critic",
+                 "critic_target", "objective"]:
+        module = getattr(agent, name)
+
+        def pre(_m, _inp, name=name):
+            ctx = record_function(f"## {name}.forward")
+            ctx.__enter__()
+            stack.append(ctx)
+
+        def post(_m, _inp, _out):
+            stack.pop().__exit__(None, None, None)
+
+        handles += [module.register_forward_pre_hook(pre), module.register_forward_hook(post)]
+    prof = torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True)
+    fit_updates(agent, batch, updates, profiler=prof)
+    for handle in handles:
+        handle.remove()
+    events = prof.key_averages()
+    print(events.table(sort_by="self_cpu_time_total", row_limit=top))
+    modules = sorted(((e.key, e.cpu_time_total / 1e3 / updates) for e in events if e.key.startswith("## ")),
+                     key=lambda kv: -kv[1])
+    step_ms = sum(e.self_cpu_time_total for e in events) / 1e3 / updates
+    print("forward time per module (ms per update, inclusive):")
+    for key, ms in modules:
+        print(f"  {key[3:]:<28} {ms:8.1f}")
+    backward = [e for e in events if "backward" in e.key.lower() or e.key.startswith("autograd::engine")]
+    conv_bwd = sum(e.self_cpu_time_total for e in events if "convolution_backward" in e.key) / 1e3 / updates
+    conv_fwd = sum(e.self_cpu_time_total for e in events
+                   if e.key in ("aten::mkldnn_convolution", "aten::_convolution", "aten::thnn_conv2d",
+                                "aten::_slow_conv2d_forward", "mkldnn::_convolution_pointwise")) / 1e3 / updates
+    print(f"self time per update: total {step_ms:.1f} ms, conv forward {conv_fwd:.1f} ms, "
+          f"conv backward {conv_bwd:.1f} ms ({len(backward)} backward op kinds)")
+    return {"profile_total_ms": step_ms, "profile_conv_forward_ms": conv_fwd,
+            "profile_conv_backward_ms": conv_bwd,
+            "profile_module_forward_ms": {k[3:]: round(v, 2) for k, v in modules}}
+
+
+# --------------------------------------------------------------------------- main
+
+
+def parse_bool(text: str) -> bool:
+    if text.lower() in ("1", "true", "yes", "on"):
+        return True
+    if text.lower() in ("0", "false", "no", "off"):
+        return False
+    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--batch-size", type=int, default=None, help="default: the config's agent.batch_size (128)")
+    p.add_argument("--image-size", type=int, default=None, help="default: the config's env.image_size (84)")
+    p.add_argument("--action-dim", type=int, default=2)
+    p.add_argument("--reps", type=int, default=3, help="timed rounds (each: every variant, then the reference)")
+    p.add_argument("--pairs", type=int, default=2, help="timed (even, odd) update pairs per variant per round")
+    p.add_argument("--warmup", type=int, default=2, help="untimed update pairs per variant before round 1")
+    p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
+    p.add_argument("--variants", default="default",
+                   help="comma-separated: default, or +-joined fp32|bf16, cl, compile (e.g. bf16+cl+compile)")
+    p.add_argument("--precision", choices=["fp32", "bf16"], default=None, help="override for 'default'")
+    p.add_argument("--channels-last", type=parse_bool, default=None, help="override for 'default'")
+    p.add_argument("--compile", type=parse_bool, default=None, help="override for 'default'")
+    p.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")
+    p.add_argument("--no-reference", action="store_true", help="skip the official-flow reference")
+    p.add_argument("--profile", type=int, default=0, metavar="N",
+                   help="after timing, torch.profiler over N updates of the first variant")
+    p.add_argument("--profile-top", type=int, default=25)
+    args = p.parse_args(argv)
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    overrides = list(args.override)
+    if args.batch_size:
+        overrides.append(f"agent.batch_size={args.batch_size}")
+    if args.image_size:
+        overrides.append(f"env.image_size={args.image_size}")
+    base = compose(overrides)
+    defaults = {"precision": base.agent.precision, "channels_last": bool(base.agent.channels_last),
+                "compile": bool(base.agent.get("compile", False))}
+    for key, value in [("precision", args.precision), ("channels_last", args.channels_last), ("compile", args.compile)]:
+        if value is not None:
+            defaults[key] = value
+
+    size, stack = int(base.env.image_size), int(base.env.frame_stack)
+    obs_shape, frame_channels = (3 * stack, size, size), 3
+    batch = random_batch(int(base.agent.batch_size), obs_shape, args.action_dim, frame_channels)
+    info = cpu_info()
+    print(f"# {info['cpu']}, {info['torch_threads']} torch threads, torch {info['torch']}, "
+          f"amx_bf16={info['amx_bf16']} avx512_bf16={info['avx512_bf16']}; batch {base.agent.batch_size}, "
+          f"obs {obs_shape}, action dim {args.action_dim}", flush=True)
+
+    variants = [v.strip() for v in args.variants.split(",") if v.strip()]
+    runs = {}
+    for name in variants:
+        sw = switches_of(name, defaults)
+        cfg = compose([*overrides, *switch_overrides(sw)])
+        torch.manual_seed(0)
+        start = time.perf_counter()
+        agent = SimSRAgent(obs_shape, args.action_dim, cfg.agent)
+        build_s = time.perf_counter() - start
+        runs[name] = {"switches": sw, "agent": agent, "build_s": build_s, "ours": [], "ref": [], "ratios": []}
+
+    reference = None
+    if not args.no_reference:
+        torch.manual_seed(0)
+        reference = OfficialStyleUpdate(obs_shape, args.action_dim, base.agent)
+
+    # warm-up: oneDNN primitive creation, Adam state, and (compile) the graphs
+    for name, run in runs.items():
+        start = time.perf_counter()
+        times = fit_updates(run["agent"], batch, 2 * args.warmup)
+        run["warmup_s"] = time.perf_counter() - start
+        run["first_update_s"] = times[0][1]
+        run["first_pair_s"] = sum(t for _, t in times[:2])
+        # act(): the collector calls it once per env step (batch 1, no grad)
+        obs1 = batch["obs"][0].numpy()
+        start = time.perf_counter()
+        run["agent"].act(obs1, sample=True)
+        run["act_first_s"] = time.perf_counter() - start
+        acts = []
+        for _ in range(20):
+            start = time.perf_counter()
+            run["agent"].act(obs1, sample=True)
+            acts.append(time.perf_counter() - start)
+        run["act_ms"] = statistics.median(acts) * 1e3
+        print(f"# warm-up {name}: first update {run['first_update_s']:.2f} s, "
+              f"{2 * args.warmup} updates {run['warmup_s']:.1f} s, act {run['act_ms']:.1f} ms", flush=True)
+    if reference is not None:
+        reference.run(batch, 2 * args.warmup)
+
+    # timed rounds: every variant (one fit each, its first pair untimed: fresh optimisers), then the reference
+    for rep in range(args.reps):
+        ref_round = None
+        if reference is not None:
+            ref_round = statistics.median(pair_seconds(reference.run(batch, 2 * args.pairs)))
+        for name, run in runs.items():
+            times = fit_updates(run["agent"], batch, 2 * (args.pairs + 1))
+            ours = statistics.median(pair_seconds(times)[1:])
+            run["ours"].append(ours)
+            if ref_round is not None:
+                run["ref"].append(ref_round)
+                run["ratios"].append(ref_round / ours)
+        line = ", ".join(f"{n} {r['ours'][-1] * 1e3:.0f} ms" for n, r in runs.items())
+        print(f"# round {rep + 1}/{args.reps}: {line}"
+              + (f"; reference {ref_round * 1e3:.0f} ms" if ref_round is not None else ""), flush=True)
+
+    # table
+    ref_ms = statistics.median(next(iter(runs.values()))["ref"]) * 1e3 if reference is not None else None
+    print()
+    print(f"{'variant':<22}{'precision':>10}{'ch_last':>8}{'compile':>8}{'ms/update':>11}{'speedup':>9}"
+          f"{'1st update s':>13}{'act ms':>8}")
+    table = []
+    for name, run in runs.items():
+        ms = statistics.median(run["ours"]) * 1e3
+        speedup = statistics.median(run["ratios"]) if run["ratios"] else None
+        sw = run["switches"]
+        startup_s = run["first_pair_s"] - 2 * ms / 1e3
+        row = {"variant": name, **sw, "ms_per_update": round(ms, 1),
+               "speedup": round(speedup, 2) if speedup else None,
+               "first_update_s": round(run["first_update_s"], 2), "startup_s": round(startup_s, 2),
+               "act_ms": round(run["act_ms"], 2), "act_first_s": round(run["act_first_s"], 2),
+               "rounds_ms": [round(t * 1e3, 1) for t in run["ours"]]}
+        table.append(row)
+        print(f"{name:<22}{sw['precision']:>10}{str(sw['channels_last']):>8}{str(sw['compile']):>8}"
+              f"{ms:>11.1f}{(f'{speedup:.2f}x' if speedup else '-'):>9}{run['first_update_s']:>13.2f}"
+              f"{run['act_ms']:>8.1f}")
+    if ref_ms is not None:
+        print(f"{'reference (official)':<22}{'fp32':>10}{'False':>8}{'False':>8}{ref_ms:>11.1f}{'1.00x':>9}")
+
+    # does compile pay for itself? compare each compiled variant with the same switches uncompiled
+    for row in table:
+        if not row["compile"]:
+            continue
+        twin = next((r for r in table if not r["compile"] and r["precision"] == row["precision"]
+                     and r["channels_last"] == row["channels_last"]), None)
+        if twin is None:
+            continue
+        saved_s = (twin["ms_per_update"] - row["ms_per_update"]) / 1e3
+        extra_start = row["startup_s"] - twin["startup_s"] + max(row["act_first_s"] - twin["act_first_s"], 0)
+        row["compile_vs"] = twin["variant"]
+        row["compile_startup_s"] = round(extra_start, 1)
+        row["compile_saves_s"] = {k: round(saved_s * n - extra_start) for k, n in UPDATES_PER_YEAR.items()}
+        print(f"# compile ({row['variant']} vs {twin['variant']}): start-up {extra_start:.1f} s, "
+              f"saves {saved_s * 1e3:.1f} ms/update -> net "
+              + ", ".join(f"{v:+d} s over {k}" for k, v in row["compile_saves_s"].items()), flush=True)
+
+    result = {}
+    if args.profile:
+        first = runs[variants[0]]
+        result.update(profile(first["agent"], batch, args.profile, args.profile_top))
+
+    head = table[0]
+    result = {
+        "ms_per_update": head["ms_per_update"],
+        "reference_ms_per_update": round(ref_ms, 1) if ref_ms is not None else None,
+        "speedup": head["speedup"],
+        "variant": head["variant"],
+        "precision": head["precision"],
+        "channels_last": head["channels_last"],
+        "compile": head["compile"],
+        "batch_size": int(base.agent.batch_size),
+        "obs_shape": list(obs_shape),
+        "action_dim": args.action_dim,
+        "reps": args.reps,
+        "pairs": args.pairs,
+        **info,
+        "variants": table,
+        **result,
+    }
+    print(json.dumps(result))
+
+
+if __name__ == "__main__":
+    main()
