@@ -18,8 +18,9 @@ encodes its own inputs, one after another, with its own optimiser:
 Both use the project's modules (``simsr.nn``, the configured objective's dynamics ensemble),
 built from the same composed config, so the architectures are identical. Updates alternate
 between the actor/target step and not, so every figure is per update over (even, odd) pairs.
-Variants (``--variants``) run in the same process, interleaved round by round with the
-reference; each round's ratio to the reference of that round is reported, and its median.
+Variants (``--variants``) run in the same process; every timed pair of our updates is followed
+by a timed pair of reference updates, and a variant's speedup is the median of those adjacent
+ratios (robust to the load of a shared machine drifting during the run).
 
     .venv/bin/python tools/bench_update.py                       # config defaults vs reference
     .venv/bin/python tools/bench_update.py --variants default,fp32,bf16,bf16+cl,bf16+cl+compile
@@ -117,10 +118,14 @@ class FixedBatches(IterableDataset):
 
 
 class UpdateTimer(Callback):
-    """(update index, seconds) of each training step, hook to hook."""
+    """(update index, seconds) of each training step, hook to hook; after each complete
+    (even, odd) pair, optionally one pair of `between` updates (the reference), timed too,
+    so that every pair of ours has a reference pair next to it in time."""
 
-    def __init__(self):
+    def __init__(self, between=None, batch=None):
         self.times: list[tuple[int, float]] = []
+        self.between_times: list[tuple[int, float]] = []
+        self.between, self.batch = between, batch
 
     def on_train_batch_start(self, trainer, agent, batch, batch_idx):
         self._index = int(agent.num_updates)
@@ -128,10 +133,13 @@ class UpdateTimer(Callback):
 
     def on_train_batch_end(self, trainer, agent, outputs, batch, batch_idx):
         self.times.append((self._index, time.perf_counter() - self._start))
+        if self.between is not None and self._index % 2 == 1:
+            self.between_times += self.between.run(self.batch, 2)
 
 
-def fit_updates(agent, batch, updates, profiler=None):
-    timer = UpdateTimer()
+def fit_updates(agent, batch, updates, profiler=None, between=None):
+    """`updates` real training steps of `agent` through a Lightning Trainer on a fixed batch."""
+    timer = UpdateTimer(between, batch)
     trainer = L.Trainer(
         accelerator="cpu", devices=1, max_epochs=1, limit_train_batches=updates, logger=False,
         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
@@ -143,13 +151,13 @@ def fit_updates(agent, batch, updates, profiler=None):
     else:
         with profiler:
             trainer.fit(agent, loader)
-    return timer.times
+    return timer.times, timer.between_times
 
 
-def pair_seconds(times):
-    """Per update, over complete (even, odd) pairs of consecutive updates."""
+def pairs_of(times):
+    """Per-update seconds of each complete (even, odd) pair, keyed by the even index."""
     by_index = dict(times)
-    return [(by_index[i] + by_index[i + 1]) / 2 for i in sorted(by_index) if i % 2 == 0 and i + 1 in by_index]
+    return {i: (by_index[i] + by_index[i + 1]) / 2 for i in sorted(by_index) if i % 2 == 0 and i + 1 in by_index}
 
 
 # --------------------------------------------------------------------------- reference
@@ -281,6 +289,7 @@ def cpu_info() -> dict:
         "amx_bf16": "amx_bf16" in flags,
         "avx512_bf16": "avx512_bf16" in flags,
         "mkldnn_bf16": bool(getattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: False)()),
+        "loadavg_1min": round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None,
     }
 
 
@@ -346,8 +355,9 @@ def main(argv=None):
     p.add_argument("--batch-size", type=int, default=None, help="default: the config's agent.batch_size (128)")
     p.add_argument("--image-size", type=int, default=None, help="default: the config's env.image_size (84)")
     p.add_argument("--action-dim", type=int, default=2)
-    p.add_argument("--reps", type=int, default=3, help="timed rounds (each: every variant, then the reference)")
-    p.add_argument("--pairs", type=int, default=2, help="timed (even, odd) update pairs per variant per round")
+    p.add_argument("--reps", type=int, default=3, help="timed rounds (each: one fit per variant)")
+    p.add_argument("--pairs", type=int, default=2,
+                   help="timed (even, odd) update pairs per variant per round, each next to a reference pair")
     p.add_argument("--warmup", type=int, default=2, help="untimed update pairs per variant before round 1")
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--variants", default="default",
@@ -400,10 +410,12 @@ def main(argv=None):
         torch.manual_seed(0)
         reference = OfficialStyleUpdate(obs_shape, args.action_dim, base.agent)
 
-    # warm-up: oneDNN primitive creation, Adam state, and (compile) the graphs
+    # warm-up: oneDNN primitives, Adam state and, with compile, the graphs (the first fit of each variant)
+    if reference is not None:
+        reference.run(batch, 2 * args.warmup)
     for name, run in runs.items():
         start = time.perf_counter()
-        times = fit_updates(run["agent"], batch, 2 * args.warmup)
+        times, _ = fit_updates(run["agent"], batch, 2 * args.warmup)
         run["warmup_s"] = time.perf_counter() - start
         run["first_update_s"] = times[0][1]
         run["first_pair_s"] = sum(t for _, t in times[:2])
@@ -420,27 +432,26 @@ def main(argv=None):
         run["act_ms"] = statistics.median(acts) * 1e3
         print(f"# warm-up {name}: first update {run['first_update_s']:.2f} s, "
               f"{2 * args.warmup} updates {run['warmup_s']:.1f} s, act {run['act_ms']:.1f} ms", flush=True)
-    if reference is not None:
-        reference.run(batch, 2 * args.warmup)
 
-    # timed rounds: every variant (one fit each, its first pair untimed: fresh optimisers), then the reference
+    # timed rounds: per variant one fit of 1 + pairs (even, odd) pairs (the first untimed: fresh
+    # optimisers), each pair followed by a reference pair
     for rep in range(args.reps):
-        ref_round = None
-        if reference is not None:
-            ref_round = statistics.median(pair_seconds(reference.run(batch, 2 * args.pairs)))
+        line = []
         for name, run in runs.items():
-            times = fit_updates(run["agent"], batch, 2 * (args.pairs + 1))
-            ours = statistics.median(pair_seconds(times)[1:])
-            run["ours"].append(ours)
-            if ref_round is not None:
-                run["ref"].append(ref_round)
-                run["ratios"].append(ref_round / ours)
-        line = ", ".join(f"{n} {r['ours'][-1] * 1e3:.0f} ms" for n, r in runs.items())
-        print(f"# round {rep + 1}/{args.reps}: {line}"
-              + (f"; reference {ref_round * 1e3:.0f} ms" if ref_round is not None else ""), flush=True)
+            times, ref_times = fit_updates(run["agent"], batch, 2 * (args.pairs + 1), between=reference)
+            ours = list(pairs_of(times).values())[1:]
+            run["ours"] += ours
+            if reference is not None:
+                refs = list(pairs_of(ref_times).values())[1:]
+                run["ref"] += refs
+                run["ratios"] += [r / o for r, o in zip(refs, ours)]
+            line.append(f"{name} {statistics.median(ours) * 1e3:.0f} ms"
+                        + (f" (ref {statistics.median(refs) * 1e3:.0f})" if reference is not None else ""))
+        print(f"# round {rep + 1}/{args.reps}: " + ", ".join(line), flush=True)
 
     # table
-    ref_ms = statistics.median(next(iter(runs.values()))["ref"]) * 1e3 if reference is not None else None
+    all_refs = [t for run in runs.values() for t in run["ref"]]
+    ref_ms = statistics.median(all_refs) * 1e3 if all_refs else None
     print()
     print(f"{'variant':<22}{'precision':>10}{'ch_last':>8}{'compile':>8}{'ms/update':>11}{'speedup':>9}"
           f"{'1st update s':>13}{'act ms':>8}")
@@ -484,6 +495,7 @@ def main(argv=None):
         first = runs[variants[0]]
         result.update(profile(first["agent"], batch, args.profile, args.profile_top))
 
+    info["loadavg_1min_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
     head = table[0]
     result = {
         "ms_per_update": head["ms_per_update"],

@@ -66,6 +66,7 @@ class SimSRAgent(L.LightningModule):
         self.log_alpha = torch.nn.Parameter(torch.tensor(math.log(cfg.init_temperature)))
         self.target_entropy = -float(action_dim)
         self.register_buffer("num_updates", torch.zeros((), dtype=torch.long))
+        self.last_actor_metrics: dict[str, torch.Tensor] = {}  # logged between actor updates too
 
         self.channels_last = bool(cfg.channels_last) and len(obs_shape) == 3
         if self.channels_last:
@@ -123,15 +124,14 @@ class SimSRAgent(L.LightningModule):
         if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
             actor_loss, alpha_loss, actor_metrics = self.actor_loss(features.detach(), latents)
             self.step([actor_opt, alpha_opt], actor_loss + alpha_loss)
-            metrics.update(actor_metrics)
+            self.last_actor_metrics = actor_metrics
 
         if update % self.cfg.critic.target_update_every == 0:
             self.update_targets()
 
         self.num_updates += 1
-        metrics["critic_loss"] = critic_loss.detach()
-        metrics["alpha"] = self.alpha.detach()
-        return metrics
+        return {**metrics, **self.last_actor_metrics, "critic_loss": critic_loss.detach(),
+                "alpha": self.alpha.detach()}
 
     def sample_batch(self, dataloader_iter) -> dict[str, torch.Tensor]:
         batch, _, _ = next(dataloader_iter)

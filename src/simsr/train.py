@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 
 import hydra
@@ -23,6 +24,10 @@ from simsr.envs import make_env
 from simsr.errors import SimSRError
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
+
+# The agent draws its batch inside training_step (see SimSRAgent.training_step) on purpose.
+warnings.filterwarnings("ignore", message=".*dataloader_iter.*")
+warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\).*")
 
 
 def build_env(env_cfg: DictConfig, seed: int):
