@@ -465,7 +465,7 @@ def main(argv=None):
                "speedup": round(speedup, 2) if speedup else None,
                "first_update_s": round(run["first_update_s"], 2), "startup_s": round(startup_s, 2),
                "act_ms": round(run["act_ms"], 2), "act_first_s": round(run["act_first_s"], 2),
-               "rounds_ms": [round(t * 1e3, 1) for t in run["ours"]]}
+               "pairs_ms": [round(t * 1e3, 1) for t in run["ours"]]}
         table.append(row)
         print(f"{name:<22}{sw['precision']:>10}{str(sw['channels_last']):>8}{str(sw['compile']):>8}"
               f"{ms:>11.1f}{(f'{speedup:.2f}x' if speedup else '-'):>9}{run['first_update_s']:>13.2f}"

@@ -12,4 +12,5 @@ keep_checkpoints: 2
 accelerator: cpu            # cpu | gpu | auto
 devices: 1
 num_threads: null           # torch intra-op threads; null = torch's default
+deterministic: false        # torch deterministic algorithms (for exact resume tests; slower on GPU)
 progress_bar: true

@@ -18,7 +18,10 @@ from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader
 
 from simsr.agent import SimSRAgent
+from simsr import checkpoint
 from simsr.callbacks import Collector, Evaluator, FrameProgressBar
+from simsr.callbacks.checkpointer import Checkpointer, restore
+from simsr.callbacks.guard import FiniteGuard
 from simsr.data import ReplayBuffer, ReplayDataset
 from simsr.envs import make_env
 from simsr.errors import SimSRError
@@ -34,14 +37,21 @@ def build_env(env_cfg: DictConfig, seed: int):
     return make_env(seed=seed, **OmegaConf.to_container(env_cfg, resolve=True))
 
 
-def train(cfg: DictConfig, run_dir: Path) -> L.Trainer:
+def train(cfg: DictConfig, run_dir: Path) -> L.Trainer | None:
+    """Build env -> collector -> buffer -> dataset -> agent and fit; continue from the run
+    directory's newest checkpoint (or `resume=PATH`) if there is one."""
     t = cfg.trainer
+    resume_path = checkpoint.find_resume_checkpoint(cfg.resume, run_dir)
+    payload = checkpoint.read(resume_path) if resume_path else None
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     if t.num_threads:
         torch.set_num_threads(t.num_threads)
 
     train_env = build_env(cfg.env, cfg.seed)
     eval_env = build_env(cfg.env, cfg.seed + t.eval_seed_offset)
+    if payload:
+        checkpoint.check_compatible(payload, resume_path, OmegaConf.to_container(cfg, resolve=True),
+                                    train_env.obs_shape, train_env.action_dim)
     buffer = ReplayBuffer(
         capacity=t.replay_capacity,
         frame_shape=train_env.frame_shape,
@@ -50,27 +60,45 @@ def train(cfg: DictConfig, run_dir: Path) -> L.Trainer:
         action_dim=train_env.action_dim,
         seed=cfg.seed,
     )
-    loader = DataLoader(ReplayDataset(buffer, cfg.agent.batch_size), batch_size=None, num_workers=0)
+    # Its own generator: creating the loader's iterator must not draw from the global RNG,
+    # or a resumed run would not continue the uninterrupted one's random stream.
+    loader = DataLoader(ReplayDataset(buffer, cfg.agent.batch_size), batch_size=None,
+                        num_workers=0, generator=torch.Generator())
     agent = SimSRAgent(train_env.obs_shape, train_env.action_dim, cfg.agent)
 
     collector = Collector(train_env, buffer, t.total_frames, t.seed_steps, t.log_every_updates, cfg.seed)
     evaluator = Evaluator(eval_env, collector, t.eval_every_frames, t.eval_episodes, run_dir,
                           at_start=t.eval_at_start, video=t.eval_video)
-    callbacks = [evaluator, collector]  # the evaluator first: frame 0 is evaluated before seeding
+    if payload:
+        restore(payload, resume_path, agent, collector, evaluator, buffer)
+        print(f"simsr: resuming from {resume_path} at frame {collector.frames}", flush=True)
+        if collector.done:
+            print(f"simsr: the run is complete ({collector.frames} >= trainer.total_frames="
+                  f"{t.total_frames}); raise trainer.total_frames to train further", flush=True)
+            return None
+    checkpointer = Checkpointer(run_dir, cfg, collector, evaluator, buffer, train_env.obs_shape,
+                                train_env.action_dim, t.checkpoint_every_frames,
+                                t.keep_checkpoints, resume_payload=payload)
+    # The evaluator first: frame 0 is evaluated before the seed steps. The checkpointer after
+    # the parts whose state it saves.
+    callbacks = [evaluator, collector, FiniteGuard(collector, t.log_every_updates), checkpointer]
     if t.progress_bar:
         callbacks.append(FrameProgressBar(collector, evaluator))
 
+    # On resume, events the interrupted run logged after its checkpoint are hidden.
+    purge = {"purge_step": collector.frames + 1} if payload else {}
     trainer = L.Trainer(
         accelerator=t.accelerator,
         devices=t.devices,
         max_epochs=1,  # one endless epoch over the streaming dataset; the collector stops it
-        logger=TensorBoardLogger(save_dir=str(run_dir), name="tb", version=""),
+        logger=TensorBoardLogger(save_dir=str(run_dir), name="tb", version="", **purge),
         callbacks=callbacks,
-        enable_checkpointing=False,
+        enable_checkpointing=False,  # ours: Checkpointer, with the replay buffer
         enable_progress_bar=bool(t.progress_bar),
         enable_model_summary=False,
         num_sanity_val_steps=0,
         log_every_n_steps=t.log_every_updates,
+        deterministic=t.deterministic,
     )
     trainer.fit(agent, loader)
     return trainer
@@ -78,13 +106,19 @@ def train(cfg: DictConfig, run_dir: Path) -> L.Trainer:
 
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    from simsr.config import one_line, validate
+
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
+        validate(cfg)  # cli() checked it already, unless a non-basic sweeper made this job
         train(cfg, run_dir)
     except SimSRError as err:
-        print(f"simsr: error: {err}", file=sys.stderr)
+        print(f"simsr: error: {one_line(err)}", file=sys.stderr)
         sys.exit(2)
 
 
 if __name__ == "__main__":
-    main()
+    from simsr.config import cli
+
+    # Bad input: one line on stderr, exit 2, before Hydra creates or writes any run directory.
+    cli(main, CONFIG_DIR, "config")

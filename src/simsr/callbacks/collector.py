@@ -40,6 +40,28 @@ class Collector(Callback):
     def done(self) -> bool:
         return self.frames >= self.total_frames
 
+    @property
+    def between_episodes(self) -> bool:
+        """True when the next step starts a new episode: the moment a checkpoint is exact."""
+        return self._obs is None
+
+    def state_dict(self) -> dict:
+        return {
+            "frames": self.frames, "steps": self.steps, "episodes": self.episodes,
+            "updates": self.updates, "last_train_return": self.last_train_return,
+            "random": self.random.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from a checkpoint; the next step starts a new episode (a checkpoint taken
+        mid-episode, on a signal, truncates that episode; its transitions stay in the buffer)."""
+        self.frames, self.steps = int(state["frames"]), int(state["steps"])
+        self.episodes, self.updates = int(state["episodes"]), int(state["updates"])
+        self.last_train_return = state["last_train_return"]
+        self.random.bit_generator.state = state["random"]
+        self._obs, self._episode_return, self._episode_steps = None, 0.0, 0
+        self._clock = (time.perf_counter(), self.frames)
+
     def on_fit_start(self, trainer: L.Trainer, agent: L.LightningModule) -> None:
         while self.steps < self.seed_steps and not self.done:
             self.collect_step(trainer, agent)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 from pathlib import Path
 
 import lightning as L
@@ -35,6 +36,26 @@ class Evaluator(Callback):
         self.next_eval_frames = 0 if at_start else every_frames
         self.last_return: float | None = None
         self.returns = CatMetric()
+
+    def state_dict(self) -> dict:
+        return {"next_eval_frames": self.next_eval_frames, "last_return": self.last_return,
+                "env": self.env.state_dict()}
+
+    def load_state_dict(self, state: dict, frames: int) -> None:
+        """Continue from a checkpoint taken at `frames`: rows the interrupted run wrote after it
+        are dropped from eval.csv, as the resumed run will write them again."""
+        self.next_eval_frames = int(state["next_eval_frames"])
+        self.last_return = state["last_return"]
+        self.env.load_state_dict(state["env"])
+        path = self.run_dir / "eval.csv"
+        if path.exists():
+            with path.open(newline="") as f:
+                rows = list(csv.reader(f))
+            kept = rows[:1] + [r for r in rows[1:] if r and int(r[0]) <= frames]
+            tmp = path.with_suffix(".csv.tmp")
+            with tmp.open("w", newline="") as f:
+                csv.writer(f).writerows(kept)
+            os.replace(tmp, path)
 
     def on_fit_start(self, trainer: L.Trainer, agent: L.LightningModule) -> None:
         if self.collector.frames >= self.next_eval_frames:

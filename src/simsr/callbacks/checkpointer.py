@@ -1,0 +1,135 @@
+"""Checkpoints on a frame schedule, at the end, and on SIGINT/SIGTERM; restores on resume."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.pytorch.callbacks import Callback
+from omegaconf import OmegaConf
+
+from simsr import checkpoint
+from simsr.callbacks.guard import check_parameters
+from simsr.errors import CheckpointError
+
+
+class Checkpointer(Callback):
+    """Saves everything a resume needs (see `simsr.checkpoint`) every `every_frames`, at the
+    end of the run, and when SIGINT/SIGTERM arrives (then stops the run cleanly).
+
+    Scheduled checkpoints wait for the end of the current training episode, where the env can
+    be restored exactly (DMC cannot restore some tasks mid-episode), so a resumed run continues
+    bit for bit. A signal is served after the update in progress (or the evaluation) finishes,
+    mid-episode; resuming from that checkpoint truncates the open episode. Place this callback
+    first: on resume it restores the other callbacks' state before they act.
+    """
+
+    SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+    def __init__(self, run_dir: Path, cfg, collector, evaluator, buffer, obs_shape, action_dim: int,
+                 every_frames: int, keep: int, resume_payload: dict | None = None):
+        self.directory = Path(run_dir) / checkpoint.CHECKPOINT_DIR
+        self.replay_dir = self.directory / checkpoint.REPLAY_DIR
+        self.config = OmegaConf.to_container(cfg, resolve=True)
+        self.collector, self.evaluator, self.buffer = collector, evaluator, buffer
+        self.obs_shape, self.action_dim = tuple(obs_shape), int(action_dim)
+        self.every_frames, self.keep = int(every_frames), int(keep)
+        self.resume_payload = resume_payload
+        frames = collector.frames
+        self.next_frames = (frames // self.every_frames + 1) * self.every_frames
+        self.last_saved_frames = frames if resume_payload else None
+        self.stop_signal: int | None = None
+        self._previous_handlers: dict = {}
+
+    # ------------------------------------------------------------------ resume
+
+    def on_fit_start(self, trainer: L.Trainer, agent: L.LightningModule) -> None:
+        if self.resume_payload is None:
+            return
+        for optimizer, state in zip(trainer.optimizers, self.resume_payload["optimizers"], strict=True):
+            optimizer.load_state_dict(state)
+
+    def on_train_start(self, trainer: L.Trainer, agent: L.LightningModule) -> None:
+        # After Lightning registered its own handlers; restored in on_train_end.
+        for sig in self.SIGNALS:
+            self._previous_handlers[sig] = signal.signal(sig, self._request_stop)
+        if self.resume_payload is not None:
+            checkpoint.load_rng_state(self.resume_payload["rng"])  # last: nothing draws after it
+            self.resume_payload = None
+
+    def _request_stop(self, signum, frame) -> None:
+        if self.stop_signal is not None and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl+C: stop now
+        self.stop_signal = signum
+
+    # ------------------------------------------------------------------ saving
+
+    def on_train_batch_end(self, trainer, agent, outputs, batch, batch_idx) -> None:
+        c = self.collector
+        if self.stop_signal is not None:
+            path = self.save(trainer, agent)
+            name = signal.Signals(self.stop_signal).name
+            print(f"simsr: {name} at frame {c.frames}: saved {path}; run the same command "
+                  f"again to continue", flush=True)
+            trainer.should_stop = True
+        elif c.done or (c.frames >= self.next_frames and c.between_episodes):
+            self.save(trainer, agent)
+
+    def on_train_end(self, trainer, agent) -> None:
+        for sig, handler in self._previous_handlers.items():
+            signal.signal(sig, handler)
+        self._previous_handlers.clear()
+
+    def save(self, trainer: L.Trainer, agent: L.LightningModule) -> Path:
+        frames = self.collector.frames
+        path = self.directory / checkpoint.checkpoint_name(frames)
+        if self.last_saved_frames == frames and path.exists():
+            return path
+        check_parameters(agent, frames)  # never overwrite a good checkpoint with a broken one
+        self.directory.mkdir(parents=True, exist_ok=True)
+        previous = checkpoint.list_checkpoints(self.directory)
+        try:
+            manifest = self.buffer.save(str(self.replay_dir), keep=self.keep + 1)
+            checkpoint.write_atomic(self.payload(trainer, agent, manifest), path)
+        except OSError as err:
+            intact = previous[-1].name if previous else "none"
+            raise CheckpointError(f"saving the checkpoint at frame {frames} failed ({err}); "
+                                  f"the previous checkpoint ({intact}) is intact") from None
+        for old in checkpoint.list_checkpoints(self.directory)[: -self.keep]:
+            old.unlink()
+        self.last_saved_frames = frames
+        while self.next_frames <= frames:
+            self.next_frames += self.every_frames
+        return path
+
+    def payload(self, trainer: L.Trainer, agent: L.LightningModule, manifest: str) -> dict:
+        return {
+            "format_version": checkpoint.FORMAT_VERSION,
+            "frames": self.collector.frames,
+            "between_episodes": self.collector.between_episodes,
+            "config": self.config,
+            "obs_shape": list(self.obs_shape),
+            "action_dim": self.action_dim,
+            "agent": agent.state_dict(),
+            "optimizers": [opt.state_dict() for opt in trainer.optimizers],
+            "collector": self.collector.state_dict(),
+            "train_env": self.collector.env.state_dict(),
+            "evaluator": self.evaluator.state_dict(),
+            "replay_manifest": manifest,
+            "rng": checkpoint.rng_state(),
+        }
+
+
+def restore(payload: dict, path: Path, agent, collector, evaluator, buffer) -> None:
+    """Load a checkpoint's state into freshly built parts (before `Trainer.fit`); the
+    optimisers and global RNGs follow in `Checkpointer.on_fit_start` / `on_train_start`."""
+    agent.load_state_dict(payload["agent"])
+    replay_dir = path.parent / checkpoint.REPLAY_DIR
+    buffer.load(str(replay_dir), payload["replay_manifest"])
+    collector.load_state_dict(payload["collector"])
+    collector.env.load_state_dict(payload["train_env"])
+    evaluator.load_state_dict(payload["evaluator"], frames=int(payload["frames"]))
+    if not torch.is_tensor(payload["agent"].get("num_updates")):
+        raise CheckpointError(f"{path}: the agent state has no update counter")

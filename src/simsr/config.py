@@ -1,0 +1,580 @@
+"""Bad input is refused before anything is built or written.
+
+``validate(cfg)`` checks every choice and range of ``conf/`` (types included: an override
+``agent.batch_size=abc`` reaches the config as a string) and raises a one-line
+:class:`~simsr.errors.ConfigError` naming the key, the bad value and what is valid.
+``preflight(cfg)`` is ``validate`` plus one real environment built and closed: it finds what
+only DMC knows (a camera the model lacks, an image larger than its offscreen framebuffer) and a
+missing OpenGL stack (:class:`~simsr.errors.RenderingError`).
+
+``cli(main, config_dir, config_name)`` is the ``python -m simsr.train`` entry point. Before it
+hands over to the ``@hydra.main`` function, it composes the config(s) the way Hydra will
+(every job of a ``-m`` sweep for Hydra's basic sweeper) and preflights them; Hydra's own
+composition errors (unknown experiment or config key, bad override syntax) become one line
+too. Any error: ``simsr: error: ...`` on stderr, exit status 2, and Hydra never starts, so no
+run directory is created and an existing one is not touched (Hydra writes ``.hydra/`` and
+``train.log`` into the run directory before the task function runs). ``--help``, ``--cfg``,
+``--info``, shell completion and ``--experimental-rerun`` go straight to Hydra.
+``HYDRA_FULL_ERROR=1`` shows Hydra's own errors with their full traceback, as Hydra does.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict, read_write
+from omegaconf.errors import ConfigAttributeError, ConfigKeyError, OmegaConfBaseException
+
+from simsr.errors import ConfigError, SimSRError
+
+# Choices the code below conf/ accepts (agent.py, envs/, Lightning).
+PRECISIONS = ("fp32", "bf16")  # agent.autocast
+ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")  # Lightning names for one device
+MAX_SEED = 2**32 - 1  # dm_control task RNG (numpy RandomState)
+_BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
+_ABSENT = object()
+
+
+# ----------------------------------------------------------------------------- validate
+
+class _Checks:
+    """Typed reads of config keys by dotted path; each failure is one ConfigError line."""
+
+    def __init__(self, cfg: DictConfig):
+        self.cfg = cfg
+
+    def get(self, path: str, required: bool = True) -> Any:
+        try:
+            value = OmegaConf.select(self.cfg, path, default=_ABSENT, throw_on_missing=True)
+        except OmegaConfBaseException as exc:  # interpolation that does not resolve, '???'
+            raise ConfigError(f"{path}: {_first_line(exc)}") from None
+        if value is _ABSENT and required:
+            raise ConfigError(f"config key {path} is missing (it is in conf/; was it deleted with ~{path}?)")
+        return value
+
+    def integer(self, path: str, lo: int | None = None, hi: int | None = None,
+                none_ok: bool = False, required: bool = True) -> int | None:
+        value = self.get(path, required)
+        if value is _ABSENT or (value is None and none_ok):
+            return None
+        if not _is_int(value) or (lo is not None and value < lo) or (hi is not None and value > hi):
+            want = "null or an integer" if none_ok else "an integer"
+            raise ConfigError(f"{path} must be {want} {_range(lo, hi)}, got {_show(value)}{_int_hint(value)}")
+        return int(value)
+
+    def number(self, path: str, lo: float | None = None, hi: float | None = None,
+               lo_open: bool = False, hi_open: bool = False) -> float:
+        value = self.get(path)
+        if not _is_number(value) or not _in(value, lo, hi, lo_open, hi_open):
+            raise ConfigError(
+                f"{path} must be a number {_interval(lo, hi, lo_open, hi_open)}, got {_show(value)}"
+            )
+        return float(value)
+
+    def boolean(self, path: str, required: bool = True) -> bool | None:
+        value = self.get(path, required)
+        if value is _ABSENT:
+            return None
+        if not isinstance(value, bool):
+            raise ConfigError(f"{path} must be true or false, got {_show(value)}")
+        return value
+
+    def choice(self, path: str, choices: Sequence[str]) -> str:
+        value = self.get(path)
+        if value not in choices:
+            raise ConfigError(f"{path} must be one of {', '.join(choices)}; got {_show(value)}")
+        return value
+
+    def betas(self, path: str) -> None:
+        value = self.get(path)
+        ok = isinstance(value, (list, tuple, ListConfig)) and len(value) == 2 and all(
+            _is_number(b) and 0.0 <= b < 1.0 for b in value
+        )
+        if not ok:
+            raise ConfigError(f"{path} must be two numbers in [0, 1), like [0.9, 0.999]; got {_show(value)}")
+
+    def text(self, path: str, none_ok: bool = False) -> str | None:
+        value = self.get(path)
+        if (value is None and none_ok) or (isinstance(value, str) and value):
+            return value
+        want = "null or a non-empty string" if none_ok else "a non-empty string"
+        raise ConfigError(f"{path} must be {want}, got {_show(value)}")
+
+
+def validate(cfg: DictConfig) -> None:
+    """Raise a one-line ConfigError for the first unknown choice or out-of-range value.
+
+    ``cfg`` is the task config as ``@hydra.main`` receives it (a ``hydra`` node, if present,
+    is ignored). Nothing is built: this imports dm_control (the task list) and torch (the
+    objective registry, the encoder's size rule) but creates no env, net or file.
+    """
+    c = _Checks(cfg)
+
+    # -- top level
+    seed = c.integer("seed", 0, MAX_SEED)
+    c.text("resume", none_ok=True)
+    c.text("experiment_name")
+    c.text("run_name")
+
+    # -- env
+    obs_type = c.choice("env.obs_type", _env_const("OBS_TYPES"))
+    c.integer("env.action_repeat", 1)
+    frame_stack = c.integer("env.frame_stack", 1)
+    image_size = c.integer("env.image_size", 1)
+    c.integer("env.camera_id", -1, none_ok=True)
+    c.choice("env.render_quality", _env_const("RENDER_QUALITIES"))
+    _check_env_keys(c)
+
+    # -- agent
+    c.integer("agent.batch_size", 1)
+    c.number("agent.discount", 0.0, 1.0)
+    c.number("agent.init_temperature", 0.0, lo_open=True)
+    c.integer("agent.latent_dim", 1)
+    c.integer("agent.hidden_dim", 1)
+    num_layers = c.integer("agent.encoder.num_layers", 1)
+    c.integer("agent.encoder.num_filters", 1)
+    c.integer("agent.encoder.projection_hidden_dim", 0)
+    c.boolean("agent.encoder.normalize")
+    c.integer("agent.encoder.state_hidden_dim", 1)
+    _check_log_std(c, "agent.actor")
+    c.integer("agent.actor.update_every", 1)
+    c.number("agent.critic.target_tau", 0.0, 1.0, lo_open=True)
+    c.number("agent.critic.encoder_tau", 0.0, 1.0, lo_open=True)
+    c.integer("agent.critic.target_update_every", 1)
+    for lr in ("critic_lr", "encoder_lr", "actor_lr", "objective_lr", "alpha_lr"):
+        c.number(f"agent.optim.{lr}", 0.0, lo_open=True)
+    c.number("agent.optim.objective_weight_decay", 0.0)
+    c.betas("agent.optim.betas")
+    c.betas("agent.optim.alpha_betas")
+    c.boolean("agent.optim.fused")
+    c.choice("agent.precision", PRECISIONS)
+    c.boolean("agent.channels_last")
+    c.boolean("agent.compile")
+    _check_objective(c)
+
+    # -- trainer
+    c.integer("trainer.total_frames", 1)
+    c.integer("trainer.seed_steps", 0)
+    c.integer("trainer.eval_every_frames", 1)
+    c.integer("trainer.eval_episodes", 1)
+    c.boolean("trainer.eval_at_start")
+    c.integer("trainer.eval_seed_offset", 0, MAX_SEED - seed)
+    c.boolean("trainer.eval_video")
+    c.integer("trainer.log_every_updates", 1)
+    capacity = c.integer("trainer.replay_capacity", 1)
+    c.integer("trainer.checkpoint_every_frames", 1, required=False)
+    c.integer("trainer.keep_checkpoints", 1, required=False)
+    accelerator = c.choice("trainer.accelerator", ACCELERATORS)
+    if c.get("trainer.devices") != 1 or not _is_int(c.get("trainer.devices")):
+        raise ConfigError(f"trainer.devices must be 1 (the collector, replay buffer and agent "
+                          f"share one process), got {_show(c.get('trainer.devices'))}")
+    c.integer("trainer.num_threads", 1, none_ok=True)
+    c.boolean("trainer.deterministic", required=False)
+    c.boolean("trainer.progress_bar")
+
+    # -- across groups
+    stack = frame_stack if obs_type == "pixels" else 1  # states are not stacked
+    if capacity < stack + 1:
+        raise ConfigError(
+            f"trainer.replay_capacity must be >= {stack + 1} (frame stack + 1) for "
+            f"env.obs_type={obs_type} env.frame_stack={frame_stack}, got {capacity}"
+        )
+    if obs_type == "pixels":
+        from simsr.nn.encoder import min_image_size  # noqa: PLC0415 (imports torch)
+
+        need = min_image_size(num_layers)
+        if image_size < need:
+            raise ConfigError(
+                f"env.image_size={image_size} is too small for agent.encoder.num_layers="
+                f"{num_layers} (3x3 convs, stride 2 then 1): need env.image_size >= {need}"
+            )
+    if accelerator in ("gpu", "cuda"):
+        import torch  # noqa: PLC0415
+
+        if not torch.cuda.is_available():
+            raise ConfigError(
+                f"trainer.accelerator={accelerator} but torch sees no CUDA GPU here; "
+                f"valid on this machine: cpu, auto"
+            )
+    _check_task(c)  # last: imports dm_control (and with it the GL backend)
+
+
+def _env_const(name: str) -> tuple[str, ...]:
+    from simsr import envs  # noqa: PLC0415 (light: dm_control is imported lazily)
+
+    return tuple(getattr(envs, name))
+
+
+def _check_env_keys(c: _Checks) -> None:
+    from simsr.envs import make_env  # noqa: PLC0415
+
+    env = c.get("env")
+    valid = [p for p in inspect.signature(make_env).parameters if p != "seed"]
+    unknown = [k for k in env if k not in valid]
+    if unknown:
+        raise ConfigError(f"unknown env option(s) {', '.join(f'env.{k}' for k in unknown)}; "
+                          f"valid: {', '.join(valid)}")
+
+
+def _check_log_std(c: _Checks, node: str) -> None:
+    low = c.number(f"{node}.log_std_min")
+    high = c.number(f"{node}.log_std_max")
+    if not low < high:
+        raise ConfigError(f"{node}.log_std_min must be < {node}.log_std_max, got {low} and {high}")
+
+
+# Ranges of objective options, by option name (an objective without an option skips it;
+# options without a rule here are left to the objective's own constructor).
+_OBJECTIVE_INTS = {"num_members": (1, None), "hidden_dim": (1, None), "num_hidden_layers": (0, None)}
+_OBJECTIVE_NUMBERS = {  # (lo, hi, lo_open)
+    "huber_delta": (0.0, None, True), "simsr_weight": (0.0, None, False),
+    "dynamics_weight": (0.0, None, False), "reward_scale": (0.0, None, False),
+}
+_OBJECTIVE_BOOLS = ("normalize_sample", "shared_trunk", "dynamics_trains_encoder")
+
+
+def _check_objective(c: _Checks) -> None:
+    from simsr.objectives import OBJECTIVES  # noqa: PLC0415 (imports torch)
+
+    name = c.get("agent.objective.name")
+    if name not in OBJECTIVES:
+        raise ConfigError(
+            f"unknown objective agent.objective.name={_show(name)}; valid: "
+            f"{', '.join(sorted(OBJECTIVES))} (choose one with agent/objective=NAME)"
+        )
+    params = inspect.signature(OBJECTIVES[name]).parameters
+    accepted = [p for p in params if p not in ("self", "latent_dim", "action_dim", "gamma")]
+    options = [k for k in c.get("agent.objective") if k != "name"]
+    unknown = [k for k in options if k not in accepted]
+    if unknown:
+        raise ConfigError(
+            f"objective {name!r} has no option(s) {', '.join(f'agent.objective.{k}' for k in unknown)}; "
+            f"valid: {', '.join(accepted)}"
+        )
+    for key in options:
+        path = f"agent.objective.{key}"
+        if key in _OBJECTIVE_INTS:
+            c.integer(path, *_OBJECTIVE_INTS[key])
+        elif key in _OBJECTIVE_NUMBERS:
+            lo, hi, lo_open = _OBJECTIVE_NUMBERS[key]
+            c.number(path, lo, hi, lo_open=lo_open)
+        elif key in _OBJECTIVE_BOOLS:
+            c.boolean(path)
+    if "log_std_min" in options and "log_std_max" in options:
+        _check_log_std(c, "agent.objective")
+
+
+def _check_task(c: _Checks) -> None:
+    from simsr.envs import all_tasks  # noqa: PLC0415
+
+    domain, task = c.get("env.domain"), c.get("env.task")
+    tasks = all_tasks()
+    domains = list(dict.fromkeys(d for d, _ in tasks))
+    if domain not in domains:
+        raise ConfigError(f"unknown DMC domain env.domain={_show(domain)}; valid: {', '.join(domains)}")
+    names = [t for d, t in tasks if d == domain]
+    if task not in names:
+        raise ConfigError(
+            f"unknown DMC task env.task={_show(task)} for env.domain={domain}; valid: "
+            f"{', '.join(names)}"
+        )
+
+
+# -- formatting helpers
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _in(value: float, lo, hi, lo_open: bool, hi_open: bool) -> bool:
+    if lo is not None and (value < lo or (lo_open and value == lo)):
+        return False
+    return not (hi is not None and (value > hi or (hi_open and value == hi)))
+
+
+def _range(lo: int | None, hi: int | None) -> str:
+    if lo is not None and hi is not None:
+        return f"in [{lo}, {hi}]" if hi > lo else f"equal to {lo}"
+    if lo is not None:
+        return f">= {lo}"
+    return f"<= {hi}" if hi is not None else ""
+
+
+def _interval(lo, hi, lo_open: bool, hi_open: bool) -> str:
+    if lo is not None and hi is not None:
+        return f"in {'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+    if lo is not None:
+        return f"{'>' if lo_open else '>='} {lo}"
+    if hi is not None:
+        return f"{'<' if hi_open else '<='} {hi}"
+    return "(finite)"
+
+
+def _int_hint(value: Any) -> str:
+    if isinstance(value, float) and math.isfinite(value) and value.is_integer():
+        return f" (a float: write {int(value)})"
+    return ""
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, (DictConfig, ListConfig)):
+        value = OmegaConf.to_container(value, resolve=False)
+    return repr(value)
+
+
+def _first_line(exc: BaseException) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[0] if lines else type(exc).__name__
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) made one space."""
+    return " ".join(str(text).split())
+
+
+# ----------------------------------------------------------------------------- preflight
+
+def preflight(cfgs: Iterable[DictConfig]) -> None:
+    """``validate`` each config, then build and close one env per distinct env config.
+
+    The env is built as train.py builds it, so everything make_env checks (task, camera,
+    framebuffer size, a working GL stack for pixels) fails here, before any file is written.
+    """
+    probed: set[str] = set()
+    for cfg in cfgs:
+        validate(cfg)
+        env_cfg = OmegaConf.to_container(cfg.env, resolve=True)
+        key = json.dumps(env_cfg, sort_keys=True)
+        if key not in probed:
+            probed.add(key)
+            _probe_env(env_cfg, cfg.seed, video=cfg.trainer.eval_video)
+
+
+def _probe_env(env_cfg: dict, seed: int, video: bool) -> None:
+    from simsr.envs import make_env  # noqa: PLC0415
+
+    try:
+        env = make_env(seed=seed, **env_cfg)
+    except ConfigError as err:  # make_env names its argument: say where it is in the config
+        name = str(err).split(" ", 1)[0]
+        raise (ConfigError(f"env.{err}") if name in env_cfg else err) from None
+    try:
+        if video and env_cfg.get("obs_type") == "states":  # videos render a states env too
+            env.reset()
+            env.render_frame()
+    finally:
+        env.close()
+
+
+# ----------------------------------------------------------------------------- cli
+
+def cli(main: Callable[[], Any], config_dir: str, config_name: str,
+        argv: Sequence[str] | None = None) -> None:
+    """Preflight what ``main`` (a ``@hydra.main`` function) would run, then run ``main()``.
+
+    ``config_dir`` and ``config_name`` are the ones given to ``@hydra.main``. A bad input
+    prints one line and exits with status 2 before Hydra creates anything.
+    """
+    try:
+        check_command_line(inspect.unwrap(main), config_dir, config_name,
+                           sys.argv[1:] if argv is None else argv)
+    except SimSRError as err:
+        print(f"simsr: error: {one_line(err)}", file=sys.stderr)
+        sys.exit(2)
+    main()
+
+
+def check_command_line(task_function: Callable, config_dir: str, config_name: str,
+                       argv: Sequence[str]) -> None:
+    """Compose every job ``argv`` would run, as Hydra will, and preflight each.
+
+    Raises SimSRError (one line) for a Hydra composition error, an invalid config or a missing
+    GL stack. Commands that run no job (--help, --cfg, ...) are not checked.
+    """
+    from hydra._internal.hydra import Hydra  # noqa: PLC0415
+    from hydra._internal.utils import get_args_parser  # noqa: PLC0415
+    from hydra.core.global_hydra import GlobalHydra  # noqa: PLC0415
+
+    parser = get_args_parser()
+    parser.error = _argument_error  # type: ignore[method-assign]
+    args = parser.parse_args(list(argv))
+    runs_jobs = not (args.help or args.hydra_help or args.cfg or args.resolve
+                     or args.info is not None or args.shell_completion
+                     or args.experimental_rerun is not None or (args.run and args.multirun))
+    if not runs_jobs:
+        return
+    name = args.config_name if args.config_name is not None else config_name
+    overrides = list(args.overrides)
+    try:
+        search_path, task_name = _search_path(task_function, config_dir, args)
+        hydra = Hydra.create_main_hydra2(task_name=task_name, config_search_path=search_path)
+        try:
+            configs = _job_configs(hydra, name, overrides, args.multirun)
+            preflight(configs)
+        except (OmegaConfBaseException, _hydra_errors()) as exc:
+            if os.environ.get("HYDRA_FULL_ERROR") == "1":
+                raise
+            raise ConfigError(_hydra_error_line(exc, hydra, name, overrides)) from exc
+        finally:
+            GlobalHydra.instance().clear()
+            _unset_hydra_config()
+    except _hydra_errors() as exc:  # search path problems, before a Hydra exists
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        raise ConfigError(one_line(exc)) from exc
+
+
+def _hydra_errors() -> type[Exception]:
+    from hydra.errors import HydraException  # noqa: PLC0415
+
+    return HydraException
+
+
+def _argument_error(message: str) -> None:
+    raise ConfigError(f"{message} (overrides are key=value; see --help)")
+
+
+def _search_path(task_function: Callable, config_dir: str, args):
+    """The config search path and task name exactly as ``hydra._internal.utils._run_hydra``."""
+    from hydra._internal.utils import (  # noqa: PLC0415
+        create_automatic_config_search_path,
+        detect_calling_file_or_module_from_task_function,
+        detect_task_name,
+    )
+    from hydra.core.config_search_path import SearchPathQuery  # noqa: PLC0415
+    from hydra.errors import SearchPathException  # noqa: PLC0415
+
+    config_path = args.config_path if args.config_path is not None else config_dir
+    calling_file, calling_module = detect_calling_file_or_module_from_task_function(task_function)
+    task_name = detect_task_name(calling_file, calling_module)
+    search_path = create_automatic_config_search_path(calling_file, calling_module, config_path)
+    if args.config_dir is not None:
+        abs_dir = os.path.abspath(args.config_dir)
+        if not os.path.isdir(abs_dir):
+            raise SearchPathException(f"Additional config directory '{abs_dir}' not found")
+        search_path.prepend(provider="command-line", path=f"file://{abs_dir}",
+                            anchor=SearchPathQuery(provider="schema"))
+    return search_path, task_name
+
+
+def _job_configs(hydra, config_name: str, overrides: list[str], multirun: bool) -> Iterable[DictConfig]:
+    """The task config of every job Hydra would launch (lazily: the first bad one stops it).
+
+    RUN: one. MULTIRUN with Hydra's basic sweeper: one per point of the sweep, composed as
+    BasicSweeper composes them. Another sweeper: the sweep's base config only (its jobs are
+    validated again when they start, inside the task function).
+    """
+    from hydra._internal.core_plugins.basic_sweeper import BasicSweeper  # noqa: PLC0415
+    from hydra.core.override_parser.overrides_parser import OverridesParser  # noqa: PLC0415
+    from hydra.types import RunMode  # noqa: PLC0415
+
+    overrides = list(overrides)
+    mode = hydra.get_mode(config_name=config_name, overrides=overrides)  # as _run_app does
+    if mode is None:
+        mode = RunMode.MULTIRUN if multirun else RunMode.RUN
+        overrides.append(f"hydra.mode={mode.name}")
+    elif multirun and mode == RunMode.RUN:
+        mode = RunMode.MULTIRUN
+        overrides.append("hydra.mode=MULTIRUN")
+
+    if mode == RunMode.RUN:
+        yield _task_config(hydra.compose_config(config_name, overrides, run_mode=RunMode.RUN))
+        return
+    master = hydra.compose_config(config_name, overrides, run_mode=RunMode.MULTIRUN)
+    if master.hydra.sweeper.get("_target_") != _BASIC_SWEEPER:
+        yield _task_config(master)
+        return
+    params = master.hydra.sweeper.get("params") or {}
+    arguments = [f"{k}={v}" for k, v in params.items()] + list(master.hydra.overrides.task)
+    parsed = OverridesParser.create(config_loader=hydra.config_loader).parse_overrides(arguments)
+    for batch in BasicSweeper.split_arguments(parsed, None):
+        for job in batch:
+            yield _task_config(hydra.config_loader.load_sweep_config(master, list(job)))
+
+
+def _unset_hydra_config() -> None:
+    from hydra.core.hydra_config import HydraConfig  # noqa: PLC0415
+
+    HydraConfig.instance().cfg = None  # as before: Hydra sets it again for each job
+
+
+def _task_config(cfg: DictConfig) -> DictConfig:
+    """What the task function receives: the config without its ``hydra`` node (run_job's way),
+    with HydraConfig set so that ``${hydra:...}`` interpolations resolve."""
+    from hydra.core.hydra_config import HydraConfig  # noqa: PLC0415
+
+    HydraConfig.instance().set_config(cfg)
+    task_cfg = copy.deepcopy(cfg)
+    with read_write(task_cfg), open_dict(task_cfg):
+        task_cfg.pop("hydra", None)
+    return task_cfg
+
+
+def _hydra_error_line(exc: BaseException, hydra, config_name: str, overrides: list[str]) -> str:
+    """One line for a Hydra or OmegaConf composition error, with the valid choices if known."""
+    from hydra.errors import MissingConfigException, OverrideParseException  # noqa: PLC0415
+
+    if isinstance(exc, MissingConfigException) and exc.missing_cfg_file and exc.options:
+        group, _, name = exc.missing_cfg_file.rpartition("/")
+        if group:
+            return (f"unknown {group} {name!r} ({group}={name}); valid: "
+                    f"{', '.join(exc.options)}")
+    if isinstance(exc, OverrideParseException):
+        return f"cannot parse override {exc.override!r}: {one_line(exc.message)}"
+    cause = exc.__cause__
+    full_key = getattr(cause, "full_key", None)
+    if full_key and str(exc).startswith("Could not override") and isinstance(
+        cause, (ConfigAttributeError, ConfigKeyError)
+    ):
+        return _unknown_key_line(full_key, hydra, config_name, overrides)
+    text = str(exc).split("\nConfig search path:")[0]
+    lines = [line.strip() for line in text.splitlines() if line.strip()]
+    return "; ".join(lines) if lines else type(exc).__name__
+
+
+def _unknown_key_line(full_key: str, hydra, config_name: str, overrides: list[str]) -> str:
+    """'unknown config key X; valid keys under P: ...', listing P's keys from the config
+    composed without the offending override (when that composes)."""
+    from hydra.types import RunMode  # noqa: PLC0415
+
+    if "/" in full_key:
+        groups = sorted(_groups(hydra.config_loader))
+        return f"unknown config group {full_key!r}; valid groups: {', '.join(groups)}"
+    parent, _, key = full_key.rpartition(".")
+    line = f"unknown config key {full_key!r}"
+
+    def names_key(override: str) -> bool:
+        lhs = override.split("=", 1)[0].lstrip("+~")
+        return lhs == full_key or lhs.startswith(full_key + ".")
+
+    rest = [o for o in overrides if not names_key(o)]
+    try:
+        cfg = hydra.compose_config(config_name, rest, run_mode=RunMode.MULTIRUN,
+                                   validate_sweep_overrides=False)
+        node = OmegaConf.select(cfg, parent) if parent else cfg
+    except Exception:  # noqa: BLE001 (only the list of valid keys is lost)
+        node = None
+    if isinstance(node, DictConfig):
+        keys = [k for k in node.keys() if parent or k != "hydra"]
+        line += f"; valid keys {'under ' + repr(parent) if parent else 'at the top level'}: {', '.join(map(str, keys))}"
+    return line + f" (to add a new key: +{full_key}=VALUE)"
+
+
+def _groups(loader, parent: str = "") -> Iterable[str]:
+    for group in loader.list_groups(parent):
+        path = f"{parent}/{group}" if parent else group
+        if path == "hydra":
+            continue
+        yield path
+        yield from _groups(loader, path)

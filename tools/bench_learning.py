@@ -1,0 +1,224 @@
+"""Run one learning benchmark and record its evaluation curve under benchmarks/results/.
+
+Runs ``python -m simsr.train experiment=<experiment> seed=<N> [overrides...]`` in a
+subprocess (the user's command, unchanged but for its run directory), streams its output
+to this process's stdout, and when it ends copies the run's ``eval.csv`` to
+
+    benchmarks/results/<experiment>/<objective>[-<variant>]/seed<N>.csv
+
+with a sidecar ``seed<N>.json``: the command, the machine (CPU model, cores, torch threads,
+GPU), wall time, git commit (and whether the tree had local changes), torch version, the
+resolved speed switches, and the final and at-100k-frames evaluation returns.
+``tools/results_table.py`` turns those files into the README's results table.
+
+    .venv/bin/python tools/bench_learning.py --experiment cartpole_swingup --seed 1 \\
+        -- trainer.total_frames=100000 trainer.num_threads=2
+    .venv/bin/python tools/bench_learning.py --experiment cartpole_swingup --seed 1 \\
+        --variant fp32 -- agent.precision=fp32 agent.channels_last=false agent.compile=false
+
+Every benchmark gets its own run directory, ``runs/bench/<experiment>/<objective>[-<variant>]/seed<N>``,
+so a variant never resumes (or overwrites) another's run; re-running the same command
+continues that run from its last checkpoint, as ``simsr.train`` does. ``--record-only``
+records what an existing run directory holds now (e.g. a run still in progress, or one
+launched by hand with ``--run-dir``) without training.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime as dt
+import json
+import os
+import platform
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG_DIR = REPO / "conf"
+RESULTS_DIR = REPO / "benchmarks" / "results"
+RUNS_DIR = REPO / "runs" / "bench"
+REFERENCE_FRAMES = 100_000  # the PlaNet benchmark's "100k" column
+
+
+def compose(experiment: str, seed: int, overrides: list[str]):
+    """The run's config, composed exactly as ``python -m simsr.train`` will compose it."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONFIG_DIR), version_base="1.3"):
+        return hydra_compose(
+            config_name="config", overrides=[f"experiment={experiment}", f"seed={seed}", *overrides]
+        )
+
+
+def result_name(objective: str, variant: str | None) -> str:
+    return f"{objective}-{variant}" if variant else objective
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info(num_threads) -> dict:
+    import torch
+
+    info = {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "affinity_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "torch_threads": num_threads,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
+    try:
+        info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        pass
+    return info
+
+
+def git_info() -> dict:
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, check=True)
+        except (OSError, subprocess.CalledProcessError):
+            return None
+        return out.stdout.strip()
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
+
+
+def read_curve(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open() as f:
+        return [
+            {"frames": int(r["frames"]), "return_mean": float(r["return_mean"]),
+             "return_std": float(r["return_std"]), "episodes": int(r["episodes"])}
+            for r in csv.DictReader(f)
+        ]
+
+
+def summarise(curve: list[dict], total_frames: int) -> dict:
+    at_ref = [r for r in curve if r["frames"] == REFERENCE_FRAMES]
+    last = curve[-1] if curve else None
+    return {
+        "eval_points": len(curve),
+        "last_eval_frames": last["frames"] if last else None,
+        "complete": bool(last) and last["frames"] >= total_frames,
+        "final_return_mean": last["return_mean"] if last else None,
+        "final_return_std": last["return_std"] if last else None,
+        "return_at_100k_mean": at_ref[-1]["return_mean"] if at_ref else None,
+        "return_at_100k_std": at_ref[-1]["return_std"] if at_ref else None,
+        "best_return_mean": max(r["return_mean"] for r in curve) if curve else None,
+    }
+
+
+def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
+           returncode: int | None, started: str | None) -> Path:
+    objective = cfg.agent.objective.name
+    out_dir = Path(args.results_dir) / args.experiment / result_name(objective, args.variant)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    curve_src = run_dir / "eval.csv"
+    curve = read_curve(curve_src)
+    if curve_src.exists():
+        shutil.copyfile(curve_src, out_dir / f"seed{args.seed}.csv")
+    import torch
+
+    meta_path = out_dir / f"seed{args.seed}.json"
+    previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    meta = {
+        "experiment": args.experiment,
+        "task": f"{cfg.env.domain}_{cfg.env.task}",
+        "obs_type": cfg.env.obs_type,
+        "action_repeat": cfg.env.action_repeat,
+        "objective": objective,
+        "variant": args.variant,
+        "seed": args.seed,
+        "total_frames": int(cfg.trainer.total_frames),
+        "eval_every_frames": int(cfg.trainer.eval_every_frames),
+        "eval_episodes": int(cfg.trainer.eval_episodes),
+        "command": shlex.join(command),
+        "overrides": args.overrides,
+        "run_dir": str(run_dir),
+        "speed": {k: cfg.agent.get(k) for k in ("precision", "channels_last", "compile")},
+        "batch_size": int(cfg.agent.batch_size),
+        "machine": machine_info(cfg.trainer.num_threads),
+        **git_info(),
+        "torch": torch.__version__,
+        "started": started or previous.get("started"),
+        "recorded": dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        # Wall time of this invocation; a resumed run adds the earlier invocations' time.
+        "wall_time_s": None if wall_s is None else round(
+            wall_s + ((previous.get("wall_time_s") or 0.0) if args.resumed else 0.0), 1),
+        "returncode": returncode,
+        **summarise(curve, int(cfg.trainer.total_frames)),
+    }
+    if wall_s is None:  # --record-only: keep what the run itself measured
+        for key in ("wall_time_s", "returncode", "command"):
+            if previous.get(key) is not None:
+                meta[key] = previous[key]
+    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    return meta_path
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--experiment", default="cartpole_swingup", help="conf/experiment/<name>.yaml")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--variant", default=None,
+                        help="a label for what the overrides change (e.g. fp32); results go to "
+                             "<objective>-<variant>/")
+    parser.add_argument("--results-dir", default=str(RESULTS_DIR))
+    parser.add_argument("--run-dir", default=None,
+                        help="default: runs/bench/<experiment>/<objective>[-<variant>]/seed<N>")
+    parser.add_argument("--record-only", action="store_true",
+                        help="do not train: record the run directory's current eval.csv")
+    parser.add_argument("--resumed", action="store_true",
+                        help="this invocation continues an interrupted run: add its wall time to "
+                             "the recorded one")
+    parser.add_argument("overrides", nargs="*", help="Hydra overrides, after `--`")
+    args = parser.parse_args(argv)
+
+    cfg = compose(args.experiment, args.seed, args.overrides)
+    name = result_name(cfg.agent.objective.name, args.variant)
+    run_dir = Path(args.run_dir) if args.run_dir else RUNS_DIR / args.experiment / name / f"seed{args.seed}"
+    user_command = ["python", "-m", "simsr.train", f"experiment={args.experiment}", f"seed={args.seed}",
+                    *args.overrides]
+    command = [*user_command, f"hydra.run.dir={run_dir}"]
+
+    if args.record_only:
+        path = record(args, cfg, run_dir, command, None, None, None)
+        print(json.dumps(json.loads(path.read_text())))
+        return 0
+
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    print(f"bench_learning: {shlex.join(command)}", flush=True)
+    started = dt.datetime.now().astimezone().isoformat(timespec="seconds")
+    t0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, *command[1:]], cwd=REPO, env=env)
+    wall = time.perf_counter() - t0
+    path = record(args, cfg, run_dir, command, wall, proc.returncode, started)
+    meta = json.loads(path.read_text())
+    print(f"bench_learning: rc={proc.returncode} wall={wall / 60:.1f} min "
+          f"final={meta['final_return_mean']} at100k={meta['return_at_100k_mean']} -> {path}", flush=True)
+    print(json.dumps(meta), flush=True)
+    return proc.returncode
+
+
+if __name__ == "__main__":
+    sys.exit(main())
