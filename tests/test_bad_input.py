@@ -255,10 +255,23 @@ SUBPROCESS_CASES = {
 }
 
 
-@pytest.fixture(scope="module")
+class _Runs(dict):
+    """name -> (CompletedProcess, existing dir, its snapshot before, new path); each process is
+    waited for on first access, so that they run while the in-process tests above do."""
+
+    def __missing__(self, name):
+        proc, existing, before, new = self.started[name]
+        out, err = proc.communicate(timeout=300)
+        self[name] = (subprocess.CompletedProcess(proc.args, proc.returncode, out, err),
+                      existing, before, new)
+        return self[name]
+
+
+@pytest.fixture(scope="module", autouse=True)
 def cli_runs(tmp_path_factory):
-    """Every case started at once; returns name -> (result, existing dir, before, new path)."""
-    started = {}
+    """Every case started at once, before the first test of this module."""
+    runs = _Runs()
+    runs.started = {}
     for name, (overrides, extra_env, _) in SUBPROCESS_CASES.items():
         root = tmp_path_factory.mktemp(name)
         existing, new = _existing_run(root), root / "new"
@@ -266,13 +279,12 @@ def cli_runs(tmp_path_factory):
         env = {**os.environ, "HYDRA_FULL_ERROR": "0", **extra_env}
         proc = subprocess.Popen([sys.executable, "-m", "simsr.train", *argv], cwd=REPO, env=env,
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        started[name] = (proc, existing, _snapshot(existing), new)
-    results = {}
-    for name, (proc, existing, before, new) in started.items():
-        out, err = proc.communicate(timeout=300)
-        results[name] = (subprocess.CompletedProcess(proc.args, proc.returncode, out, err),
-                         existing, before, new)
-    return results
+        runs.started[name] = (proc, existing, _snapshot(existing), new)
+    yield runs
+    for proc, *_ in runs.started.values():
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
 
 
 def _logging_line(line: str) -> bool:  # absl / dm_control / PyOpenGL chatter, if any

@@ -16,6 +16,7 @@ import os
 import pickle
 import random
 import re
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -61,23 +62,31 @@ def read(path: Path) -> dict[str, Any]:
     """Load a checkpoint with weights_only=True; every failure is one CheckpointError line."""
     if not path.is_file():
         raise CheckpointError(f"no checkpoint at {path}")
+    if not zipfile.is_zipfile(path):  # torch.save's archive; a cut-off one loses its directory
+        raise CheckpointError(f"{path} is truncated or corrupted: not a complete torch archive")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        if "Unsupported global" not in str(exc):
+            raise CheckpointError(f"{path} is truncated or corrupted: {_first_line(exc)}") from None
+        found = re.search(r"Unsupported global: GLOBAL (\S+)", str(exc))
         raise CheckpointError(
             f"refusing to load {path}: it holds objects other than tensors and plain containers, "
-            f"which could run code ({first_line})"
+            f"which could run code ({found.group(1) if found else 'unsupported global'})"
         ) from None
-    except (RuntimeError, EOFError, OSError, ValueError) as exc:
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path} is truncated or corrupted: {reason}") from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError) as exc:
+        raise CheckpointError(f"{path} is truncated or corrupted: {_first_line(exc)}") from None
     if not isinstance(payload, dict) or payload.get("format_version") != FORMAT_VERSION:
         version = payload.get("format_version") if isinstance(payload, dict) else None
         raise CheckpointError(
             f"{path} is not a simsr checkpoint of format {FORMAT_VERSION} (found {version!r})"
         )
     return payload
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
 
 
 def _fsync_dir(directory: Path) -> None:

@@ -3,7 +3,7 @@
 ``validate(cfg)`` checks every choice and range of ``conf/`` (types included: an override
 ``agent.batch_size=abc`` reaches the config as a string) and raises a one-line
 :class:`~simsr.errors.ConfigError` naming the key, the bad value and what is valid.
-``preflight(cfg)`` is ``validate`` plus one real environment built and closed: it finds what
+``preflight(cfgs)`` is ``validate`` plus one real environment built and closed: it finds what
 only DMC knows (a camera the model lacks, an image larger than its offscreen framebuffer) and a
 missing OpenGL stack (:class:`~simsr.errors.RenderingError`).
 

@@ -10,20 +10,10 @@ import warnings
 from pathlib import Path
 
 import hydra
-import lightning as L
-import torch
 from hydra.core.hydra_config import HydraConfig
-from lightning.pytorch.loggers import TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
-from torch.utils.data import DataLoader
 
-from simsr.agent import SimSRAgent
-from simsr import checkpoint
-from simsr.callbacks import Collector, Evaluator, FrameProgressBar
-from simsr.callbacks.checkpointer import Checkpointer, restore
-from simsr.callbacks.guard import FiniteGuard
-from simsr.data import ReplayBuffer, ReplayDataset
-from simsr.envs import make_env
+from simsr.config import cli, one_line, validate
 from simsr.errors import SimSRError
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
@@ -34,12 +24,28 @@ warnings.filterwarnings("ignore", message=".*isinstance\\(treespec, LeafSpec\\).
 
 
 def build_env(env_cfg: DictConfig, seed: int):
+    from simsr.envs import make_env
+
     return make_env(seed=seed, **OmegaConf.to_container(env_cfg, resolve=True))
 
 
-def train(cfg: DictConfig, run_dir: Path) -> L.Trainer | None:
+def train(cfg: DictConfig, run_dir: Path):
     """Build env -> collector -> buffer -> dataset -> agent and fit; continue from the run
-    directory's newest checkpoint (or `resume=PATH`) if there is one."""
+    directory's newest checkpoint (or `resume=PATH`) if there is one. Returns the Trainer."""
+    # Imported here, not at the top: a mistyped command line is refused in a second,
+    # without loading torch and Lightning first.
+    import lightning as L
+    import torch
+    from lightning.pytorch.loggers import TensorBoardLogger
+    from torch.utils.data import DataLoader
+
+    from simsr import checkpoint
+    from simsr.agent import SimSRAgent
+    from simsr.callbacks import Collector, Evaluator, FrameProgressBar
+    from simsr.callbacks.checkpointer import Checkpointer, restore
+    from simsr.callbacks.guard import FiniteGuard
+    from simsr.data import ReplayBuffer, ReplayDataset
+
     t = cfg.trainer
     resume_path = checkpoint.find_resume_checkpoint(cfg.resume, run_dir)
     payload = checkpoint.read(resume_path) if resume_path else None
@@ -106,8 +112,6 @@ def train(cfg: DictConfig, run_dir: Path) -> L.Trainer | None:
 
 @hydra.main(config_path=CONFIG_DIR, config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    from simsr.config import one_line, validate
-
     run_dir = Path(HydraConfig.get().runtime.output_dir)
     try:
         validate(cfg)  # cli() checked it already, unless a non-basic sweeper made this job
@@ -118,7 +122,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
-    from simsr.config import cli
-
     # Bad input: one line on stderr, exit 2, before Hydra creates or writes any run directory.
     cli(main, CONFIG_DIR, "config")

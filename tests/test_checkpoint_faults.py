@@ -1,0 +1,217 @@
+"""Faults around checkpoints: each a clear one-line error, a non-zero exit, nothing damaged."""
+
+import errno
+import hashlib
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from conftest import REPO
+from simsr import checkpoint
+from simsr.callbacks.guard import FiniteGuard, NonFiniteError, check_parameters
+from simsr.data import ReplayBuffer, storage
+from simsr.errors import CheckpointError
+
+RUN = ["experiment=smoke", "trainer.progress_bar=false", "trainer.total_frames=1000",
+       "trainer.eval_at_start=false", "trainer.eval_every_frames=1000", "trainer.eval_episodes=1",
+       "trainer.checkpoint_every_frames=1000", "trainer.num_threads=1"]
+CKPT = checkpoint.checkpoint_name(1000)
+
+
+def train(run_dir: Path, *extra: str) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", *RUN, *extra]
+    return subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=600)
+
+
+def last_line(text: str) -> str:
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else ""
+
+
+def fingerprint(directory: Path) -> dict[str, str]:
+    return {str(p.relative_to(directory)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("finished")
+    result = train(run_dir)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert (run_dir / "checkpoints" / CKPT).exists()
+    return run_dir
+
+
+@pytest.fixture
+def damaged(finished_run, tmp_path):
+    """A copy of the finished run to damage; the test extends it (total_frames) to resume it."""
+    copy = tmp_path / "run"
+    shutil.copytree(finished_run, copy)
+    return copy
+
+
+def assert_refused(run_dir: Path, *extra: str, expect: str) -> None:
+    before = fingerprint(run_dir / "checkpoints")
+    result = train(run_dir, "trainer.total_frames=2000", *extra)
+    assert result.returncode != 0
+    line = last_line(result.stderr)
+    assert line.startswith("simsr: error:") and expect in line, result.stderr[-2000:]
+    assert fingerprint(run_dir / "checkpoints") == before, "a refused resume changed the checkpoints"
+
+
+class Evil:
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+def test_pickled_code_in_a_checkpoint_is_refused(damaged, tmp_path):
+    marker = tmp_path / "code-ran"
+    evil = Evil()
+    Evil.marker = str(marker)
+    path = damaged / "checkpoints" / CKPT
+    torch.save({"format_version": checkpoint.FORMAT_VERSION, "payload": evil}, path)
+    with pytest.raises(CheckpointError, match="refusing to load"):
+        checkpoint.read(path)
+    assert_refused(damaged, expect="refusing to load")
+    assert not marker.exists(), "loading the checkpoint ran code"
+
+
+def test_truncated_checkpoint(damaged):
+    path = damaged / "checkpoints" / CKPT
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    assert_refused(damaged, expect="truncated or corrupted")
+
+
+def test_corrupted_checkpoint(damaged):
+    path = damaged / "checkpoints" / CKPT
+    data = bytearray(path.read_bytes())
+    data[:64] = b"\x00" * 64
+    path.write_bytes(bytes(data))
+    assert_refused(damaged, expect="truncated or corrupted")
+
+
+def test_missing_checkpoint_given_to_resume(damaged):
+    assert_refused(damaged, f"resume={damaged / 'nope.pt'}", expect="no such file or directory")
+
+
+def test_missing_replay_directory(damaged):
+    shutil.rmtree(damaged / "checkpoints" / "replay")
+    before = fingerprint(damaged / "checkpoints")
+    result = train(damaged, "trainer.total_frames=2000")
+    assert result.returncode != 0 and last_line(result.stderr).startswith("simsr: error:")
+    assert "manifest" in last_line(result.stderr)
+    assert fingerprint(damaged / "checkpoints") == before
+
+
+def test_corrupted_replay_chunk(damaged):
+    chunk = sorted((damaged / "checkpoints" / "replay").glob("frame-*.npy"))[-1]
+    data = bytearray(chunk.read_bytes())
+    data[-100:] = b"\xff" * 100
+    chunk.write_bytes(bytes(data))
+    assert_refused(damaged, expect=chunk.name)
+
+
+def test_checkpoint_from_another_observation_shape(damaged):
+    assert_refused(damaged, "env.image_size=24", expect="observations of shape")
+
+
+def test_checkpoint_from_another_action_space(damaged):
+    # reacher_easy has 2 action dimensions, cartpole 1
+    assert_refused(damaged, "env.domain=reacher", "env.task=easy", "env.action_repeat=8",
+                   expect="actions")
+
+
+def test_checkpoint_from_another_config(damaged):
+    assert_refused(damaged, "agent.batch_size=16", expect="agent.batch_size")
+
+
+def test_a_finite_guard_names_the_loss_and_the_frame():
+    class Collector:
+        frames, updates = 1234, 1
+
+    guard = FiniteGuard(Collector(), parameter_every=10)
+    outputs = {"critic_loss": torch.tensor(float("nan")), "simsr_loss": torch.tensor(0.5)}
+    with pytest.raises(NonFiniteError, match="critic_loss is not finite at frame 1234"):
+        guard.on_train_batch_end(None, torch.nn.Linear(1, 1), outputs, None, 0)
+
+
+def test_non_finite_parameters_are_never_checkpointed():
+    net = torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        net.weight[0, 0] = float("inf")
+    with pytest.raises(NonFiniteError, match="weight is not finite at frame 7"):
+        check_parameters(net, 7)
+
+
+def test_diverging_training_stops_with_a_message_naming_loss_and_frame(damaged):
+    fresh = damaged.parent / "fresh"
+    before = fingerprint(damaged / "checkpoints")
+    result = train(fresh, "agent.optim.critic_lr=1e30", "agent.optim.encoder_lr=1e30")
+    assert result.returncode != 0
+    line = last_line(result.stderr)
+    assert line.startswith("simsr: error:") and "not finite at frame" in line, result.stderr[-2000:]
+    assert "loss" in line or "parameter" in line
+    assert not checkpoint.list_checkpoints(fresh / "checkpoints")
+    assert fingerprint(damaged / "checkpoints") == before
+
+
+def test_a_checkpoint_with_non_finite_parameters_is_never_written(finished_run, tmp_path):
+    from simsr.callbacks.checkpointer import Checkpointer
+
+    class Collector:
+        frames = 2000
+        updates = 0
+
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir)
+    saver = Checkpointer.__new__(Checkpointer)  # only what save() touches before writing
+    saver.collector, saver.directory, saver.last_saved_frames = Collector(), run_dir / "checkpoints", None
+    net = torch.nn.Linear(2, 2)
+    with torch.no_grad():
+        net.bias[1] = float("nan")
+    before = fingerprint(run_dir / "checkpoints")
+    with pytest.raises(NonFiniteError, match="bias is not finite at frame 2000"):
+        saver.save(None, net)
+    assert fingerprint(run_dir / "checkpoints") == before
+
+
+def test_disk_full_during_checkpoint_write_keeps_the_previous_one(tmp_path, monkeypatch):
+    path = tmp_path / CKPT
+    good = {"format_version": checkpoint.FORMAT_VERSION, "x": torch.arange(10)}
+    checkpoint.write_atomic(good, path)
+    def full_disk(obj, f, *args, **kwargs):
+        f.write(b"PK\x03\x04 half a checkpoint")  # a partial write, then the error
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(torch, "save", full_disk)
+    with pytest.raises(OSError):
+        checkpoint.write_atomic({"format_version": checkpoint.FORMAT_VERSION, "x": torch.zeros(10)}, path)
+    assert torch.equal(checkpoint.read(path)["x"], torch.arange(10))
+    assert [p.name for p in tmp_path.iterdir()] == [CKPT], "a temporary file was left behind"
+
+
+def test_disk_full_during_replay_save_keeps_the_previous_save(tmp_path, monkeypatch):
+    buf = ReplayBuffer(capacity=50, frame_shape=(3,), action_dim=1, frame_dtype=np.float32, seed=0)
+    buf.add_first(np.zeros(3, np.float32))
+    for i in range(10):
+        buf.add(np.zeros(1, np.float32), float(i), 1.0, np.full(3, i, np.float32), False)
+    first = buf.save(str(tmp_path))
+    for i in range(10, 20):
+        buf.add(np.zeros(1, np.float32), float(i), 1.0, np.full(3, i, np.float32), False)
+    real_save = np.save
+
+    def full_disk(file, arr, *args, **kwargs):
+        real_save(file, arr[: len(arr) // 2], *args, **kwargs)  # a partial write, then the error
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(storage.np, "save", full_disk)
+    with pytest.raises(OSError):
+        buf.save(str(tmp_path))
+    monkeypatch.undo()
+    again = ReplayBuffer(capacity=50, frame_shape=(3,), action_dim=1, frame_dtype=np.float32, seed=0)
+    assert again.load(str(tmp_path)) == first
+    assert len(again) == 10
