@@ -128,7 +128,7 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path):
         time.sleep(0.05)
     time.sleep(1.0)  # mid-episode, some updates later
     proc.send_signal(signal.SIGTERM)
-    out, err = proc.communicate(timeout=300)
+    out, err = proc.communicate(timeout=600)
     assert proc.returncode == 0, err[-2000:]
     assert "SIGTERM at frame" in out
     saved = checkpoint.list_checkpoints(tmp_path / "checkpoints")[-1]

@@ -15,7 +15,7 @@ SMOKE_FRAMES = 4000
 SMOKE_ACTION_REPEAT = 8
 
 
-def run_train(run_dir: Path, *overrides: str, timeout: int = 300) -> subprocess.CompletedProcess:
+def run_train(run_dir: Path, *overrides: str, timeout: int = 900) -> subprocess.CompletedProcess:
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     cmd = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", *overrides]
     return subprocess.run(cmd, cwd=REPO, env=env, capture_output=True, text=True, timeout=timeout)

@@ -202,7 +202,9 @@ class OfficialStyleUpdate:
 
     def update(self, batch):
         cfg = self.cfg
-        obs, next_obs, action = batch["obs"], batch["next_obs"], batch["action"]
+        # the official replay buffer hands out float tensors (one conversion per batch); each
+        # encoder pass then only divides by 255
+        obs, next_obs, action = batch["obs"].float(), batch["next_obs"].float(), batch["action"]
         reward, discount = batch["reward"], batch["discount"]
         alpha = self.log_alpha.exp()
 

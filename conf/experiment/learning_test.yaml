@@ -9,11 +9,11 @@ env:
   action_repeat: 8
 agent:
   batch_size: 128
-  hidden_dim: 256
+  hidden_dim: 128
   encoder:
-    state_hidden_dim: 128
+    state_hidden_dim: 64
   objective:
-    hidden_dim: 256
+    hidden_dim: 128
 trainer:
   total_frames: 20000
   seed_steps: 250
@@ -24,4 +24,4 @@ trainer:
   replay_capacity: 20000
   checkpoint_every_frames: 20000
   progress_bar: false
-  num_threads: 2
+  num_threads: 1

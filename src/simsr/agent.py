@@ -68,11 +68,14 @@ class SimSRAgent(L.LightningModule):
         self.register_buffer("num_updates", torch.zeros((), dtype=torch.long))
         self.last_actor_metrics: dict[str, torch.Tensor] = {}  # logged between actor updates too
 
-        self.channels_last = bool(cfg.channels_last) and len(obs_shape) == 3
+        # Speed switches (README "Performance"); they change how fast, not what, an update computes.
+        # channels_last and compile concern the conv trunks: a states agent ignores them.
+        pixels = len(obs_shape) == 3
+        self.channels_last = bool(cfg.channels_last) and pixels
         if self.channels_last:
             self.trunk.to(memory_format=torch.channels_last)
             self.momentum_trunk.to(memory_format=torch.channels_last)
-        if cfg.get("compile", False):
+        if cfg.get("compile", False) and pixels:
             self._compile_hot_modules()
 
     # ------------------------------------------------------------------ optimisers
@@ -210,16 +213,24 @@ class SimSRAgent(L.LightningModule):
 
     def _compile_hot_modules(self) -> None:
         """torch.compile the conv trunks in place (``Module.compile``: parameter names and
-        state_dict keys stay as they are). Static shapes: one graph per (batch size, grad mode)."""
+        state_dict keys stay as they are). Inductor fuses uint8 -> float, the /255, the casts
+        to bf16 and the ReLUs around the convs, which run as eager oneDNN kernels. Static
+        shapes (``dynamic=False``): a few graphs, one per (batch size, grad mode): the update's
+        B with grad, B and 2B without, and 1 for acting. Start-up: see README "Performance"."""
         for module in (self.trunk, self.momentum_trunk):
             module.compile(dynamic=False)
 
     def autocast(self):
+        """bf16 autocast for the conv trunks only (``precision: bf16``): the callers convert the
+        trunk's features to fp32 before the projection, so the L2 normalisation, the cosine
+        matrices, every loss and the log-probabilities are computed in fp32."""
         if self.cfg.precision == "bf16":
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
     def _as_input(self, obs: torch.Tensor) -> torch.Tensor:
+        """Pixels as the trunk wants them: NHWC-strided under ``channels_last`` (the layout
+        oneDNN and tensor cores run natively; values and the flatten order are unchanged)."""
         if self.channels_last and obs.dim() == 4:
             return obs.contiguous(memory_format=torch.channels_last)
         return obs

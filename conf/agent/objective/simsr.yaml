@@ -4,7 +4,7 @@ huber_delta: 1.0
 simsr_weight: 1.0
 dynamics_weight: 1.0
 num_members: 5            # K; 1 = the single-model ablation
-hidden_dim: 1024          # the paper's pseudocode (official code: 512)
+hidden_dim: ${agent.hidden_dim}   # the paper: MLP hidden units 1024 (official code: 512)
 num_hidden_layers: 2
 log_std_min: -9.210340371976182   # log 1e-4
 log_std_max: 2.302585092994046    # log 10

@@ -1,0 +1,175 @@
+"""The results table, regenerated from benchmarks/results/ (written by tools/bench_learning.py).
+
+One row per ``benchmarks/results/<experiment>/<objective>[-<variant>]/``: task, objective,
+variant, seeds, evaluation return at 100k environment frames (mean ± std over seeds of each
+seed's mean over its evaluation episodes), the last evaluation, wall time per seed, machine,
+commit and the command (seed shown as ``<N>``). Published returns at 100k frames for the
+same task follow the table, from the CURL and DrQ papers.
+
+    .venv/bin/python tools/results_table.py                    # print the markdown
+    .venv/bin/python tools/results_table.py --readme README.md # rewrite the marked block
+
+``--readme`` replaces what lies between the lines ``<!-- results:begin -->`` and
+``<!-- results:end -->`` (both must be there, once each) and leaves the rest of the file as is.
+A seed whose run has not reached 100k frames (still running, or stopped) is shown but left
+out of the 100k statistics, and marked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import statistics
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+RESULTS_DIR = REPO / "benchmarks" / "results"
+BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
+
+# Mean episode return at 100k environment steps on the PlaNet benchmark, from pixels.
+# CURL, SAC+AE: CURL paper (Laskin et al. 2020) Table 1; DrQ: DrQ paper (Kostrikov et al.
+# 2021) Table 1; pixel SAC: CURL paper Table 1 (only cartpole_swingup is recorded here).
+PUBLISHED_100K = {
+    "finger_spin": {"CURL": 767, "DrQ": 901, "SAC+AE": 740},
+    "cartpole_swingup": {"CURL": 582, "DrQ": 759, "SAC+AE": 311, "pixel SAC": 419},
+    "reacher_easy": {"CURL": 538, "DrQ": 601, "SAC+AE": 274},
+    "cheetah_run": {"CURL": 299, "DrQ": 344, "SAC+AE": 267},
+    "walker_walk": {"CURL": 403, "DrQ": 612, "SAC+AE": 394},
+    "ball_in_cup_catch": {"CURL": 769, "DrQ": 913, "SAC+AE": 391},
+}
+
+
+def load_runs(results_dir: Path) -> dict[tuple[str, str], list[dict]]:
+    """{(experiment, result dir name): [sidecar dicts, by seed]} for every seed<N>.json."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for meta_path in sorted(results_dir.glob("*/*/seed*.json")):
+        meta = json.loads(meta_path.read_text())
+        meta["_csv"] = meta_path.with_suffix(".csv")
+        groups.setdefault((meta_path.parent.parent.name, meta_path.parent.name), []).append(meta)
+    for runs in groups.values():
+        runs.sort(key=lambda m: m["seed"])
+    return groups
+
+
+def mean_std(values: list[float]) -> str:
+    if not values:
+        return "—"
+    if len(values) == 1:
+        return f"{values[0]:.0f}"
+    return f"{statistics.mean(values):.0f} ± {statistics.stdev(values):.0f}"
+
+
+def fmt_minutes(seconds: list[float]) -> str:
+    if not seconds:
+        return "—"
+    if len(seconds) == 1:
+        return f"{seconds[0] / 60:.0f} min"
+    return f"{statistics.mean(seconds) / 60:.0f} min (mean)"
+
+
+def generic_command(meta: dict) -> str:
+    command = re.sub(r"(^| )seed=\d+", r"\1seed=<N>", meta["command"])
+    return re.sub(r" hydra\.run\.dir=\S+", "", command)  # the tool picks the run dir
+
+
+def row(experiment: str, runs: list[dict]) -> dict:
+    first = runs[0]
+    done = [m for m in runs if m.get("return_at_100k_mean") is not None]
+    pending = [m for m in runs if m.get("return_at_100k_mean") is None]
+    seeds = ", ".join(
+        str(m["seed"]) + ("" if m in done else f" (at {m.get('last_eval_frames') or 0:,} frames)")
+        for m in runs
+    )
+    finals = ", ".join(
+        f"{m['final_return_mean']:.0f} @ {m['last_eval_frames'] // 1000}k"
+        for m in runs if m.get("final_return_mean") is not None
+    )
+    walls = [m["wall_time_s"] for m in runs if m.get("wall_time_s") and m.get("complete")]
+    machine = first["machine"]
+    where = machine.get("gpu") or f"{machine['cpu']}, {machine['cores']} cores"
+    commits = sorted({(m.get("commit") or "?")[:8] + ("+dirty" if m.get("dirty") else "") for m in runs})
+    speed = first.get("speed", {})
+    return {
+        "task": first["task"] + ("" if first.get("obs_type", "pixels") == "pixels" else f" ({first['obs_type']})"),
+        "experiment": experiment,
+        "objective": first["objective"],
+        "variant": first.get("variant") or "default",
+        "speed": "/".join(
+            str(v) for v in (speed.get("precision"), "cl" if speed.get("channels_last") else None,
+                             "compile" if speed.get("compile") else None) if v
+        ),
+        "seeds": seeds,
+        "at_100k": mean_std([m["return_at_100k_mean"] for m in done]),
+        "last": finals or "—",
+        "wall": fmt_minutes(walls),
+        "machine": where,
+        "commit": ", ".join(commits),
+        "command": generic_command(first),
+        "pending": bool(pending),
+    }
+
+
+def render(results_dir: Path) -> str:
+    groups = load_runs(results_dir)
+    if not groups:
+        return "_No benchmark results recorded yet (run tools/bench_learning.py)._\n"
+    rows = [row(exp, runs) for (exp, _), runs in groups.items()]
+    header = ["task", "objective", "variant", "precision", "seeds", "return @ 100k frames",
+              "last eval", "wall time / seed", "machine", "commit", "command"]
+    lines = [
+        "<!-- generated by tools/results_table.py from benchmarks/results/; do not edit by hand -->",
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+    ]
+    for r in rows:
+        lines.append("| " + " | ".join([
+            r["task"], r["objective"], r["variant"], r["speed"], r["seeds"], r["at_100k"], r["last"],
+            r["wall"], r["machine"], r["commit"], f"`{r['command']}`",
+        ]) + " |")
+    lines.append("")
+    lines.append("Return: each seed's mean over its evaluation episodes (deterministic policy), then "
+                 "mean ± std over seeds. Frames are environment frames (agent steps × action repeat).")
+    published = []
+    for task in dict.fromkeys(r["experiment"] for r in rows):
+        if task in PUBLISHED_100K:
+            ref = ", ".join(f"{k} {v}" for k, v in PUBLISHED_100K[task].items())
+            published.append(f"- {task}: {ref}")
+    if published:
+        lines.append("")
+        lines.append("Published returns at 100k frames, from pixels (CURL, SAC+AE, pixel SAC: CURL paper "
+                     "Table 1; DrQ: DrQ paper Table 1):")
+        lines.extend(published)
+    if any(r["pending"] for r in rows):
+        lines.append("")
+        lines.append("Seeds marked \"at N frames\" had not reached 100k frames when the table was made; "
+                     "they are left out of the 100k column.")
+    return "\n".join(lines) + "\n"
+
+
+def rewrite_readme(path: Path, block: str) -> None:
+    text = path.read_text()
+    if text.count(BEGIN) != 1 or text.count(END) != 1 or text.index(BEGIN) > text.index(END):
+        raise SystemExit(f"results_table: {path} needs one line {BEGIN} followed by one line {END}")
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    path.write_text(f"{head}{BEGIN}\n{block}{END}{tail}")
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--results-dir", default=str(RESULTS_DIR))
+    parser.add_argument("--readme", default=None, help="rewrite the marked block of this file")
+    args = parser.parse_args(argv)
+    block = render(Path(args.results_dir))
+    if args.readme:
+        rewrite_readme(Path(args.readme), block)
+        print(f"results_table: rewrote the results block of {args.readme}")
+    else:
+        sys.stdout.write(block)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
