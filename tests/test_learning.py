@@ -4,27 +4,33 @@ The run is ``simsr.train.train`` on the composed ``experiment=learning_test`` co
 same agent (twin critic, tanh-Gaussian actor, momentum encoder, EMA targets, one update per
 agent step after the seed steps) and the paper's full objective (SimSR with the 5-member
 latent dynamics ensemble and its NLL), with the MLP state trunk instead of the convs and
-narrower layers (see conf/experiment/learning_test.yaml), for 20,000 environment frames
-(2,500 agent steps at action repeat 8, ~2,250 updates).
+narrower layers (see conf/experiment/learning_test.yaml), for 24,000 environment frames
+(3,000 agent steps at action repeat 8, 2,750 updates after 250 random seed steps).
 
 The comparison. A uniformly random policy is measured in the same test on an environment
 built exactly like the trainer's evaluation env (same task, action repeat, seed), over
 5 episodes; the trained policy's last evaluation (5 episodes, deterministic tanh(mean)
-actions, at 20,000 frames) must reach at least twice that mean and an absolute floor.
+actions, at 24,000 frames) must reach at least twice that mean and an absolute floor.
 
 The floor, 700. cartpole_balance rewards lie in [0, 1] per physics step, 1000 steps per
-episode, so returns lie in [0, 1000]; the pole starts near upright, which is why doing
-nothing useful already earns something. Measured on this machine: the random policy
-scores ~260 (235-305 per episode); the untrained deterministic policy (frame-0 evaluation)
-376-461 over seeds 1-4; no evaluation before learning set in exceeded ~620. A return of
-700 needs the pole balanced near the centre for most of the episode, which no policy
-we saw reach it without having learned to balance; solved runs score 950-1000.
+episode, so returns lie in [0, 1000]; the pole starts near upright, so even a useless policy
+earns something before it falls. Measured on this machine: the random policy scores ~230
+here (192-259 per episode; 235-305 on other seeds); the untrained deterministic policy
+(the frame-0 evaluation) 375-615 over seeds 1-7; evaluations before the policy learned to
+balance stayed below ~650. A return of 700 needs the pole kept up near the centre for most
+of the episode; solved runs score 950-1000. So the floor is above anything an unlearned
+policy reached, and both it and 2x random (~460) are far below what learning gives.
 
-Budget and robustness (measured on the 2-core CI machine while it was loaded by other
-jobs; see the report in benchmarks/README.md): seeds 1-4 all cleared the floor with margin
-at 20k frames (final evaluations 950-1000 with the config's widths), and the whole test
-takes ~1.5-2.5 minutes. One torch thread: on a shared 2-core machine more threads than free
-cores makes each update several times slower, never faster, for nets this small.
+Budget and robustness, measured with this config on the project's 2-core machine: final evaluations at 24k frames for seeds 1-6 were 999, 1000, 997,
+996, 829, 998 (seed 7, same settings but a denser evaluation schedule: 968); the slowest
+seeds cross 700 between 16k and 24k frames, hence 24k and not 20k (seed 4 was 740 at 20k).
+The config pins fp32 (bf16 autocast is the pixel trunks' speed switch); with the bf16
+default the run learns too (seed 1: 986 at 24k; seeds 2, 3: 960, 997 at 20k).
+With one torch thread the run is deterministic on a given machine: seed 1 gave the same
+curve unloaded and under load. Wall time of this test: ~55 s on an idle machine, ~110 s with
+two other training runs beside it (load average ~3.5 on 2 cores), ~190 s beside a 2-thread
+pixel training run and a 2-thread benchmark (load average ~5). One torch thread:
+on a shared 2-core machine, 2 threads made these small updates up to ~10x slower, never faster.
 """
 
 from __future__ import annotations

@@ -49,9 +49,14 @@ def test_bf16_autocasts_only_the_conv_trunk():
     agent = make(["agent.precision=bf16"])
     batch = random_batch()
     seen = {}
-    hooks = [getattr(agent, name).register_forward_hook(
-        lambda m, i, o, name=name: seen.setdefault(name, o.dtype if torch.is_tensor(o) else o[0].dtype))
-        for name in ("trunk", "momentum_trunk", "projection", "momentum_projection")]
+
+    def record(name):
+        def hook(module, inputs, output):
+            seen.setdefault(name, output.dtype)  # returns None: the output is left alone
+        return hook
+
+    hooks = [getattr(agent, name).register_forward_hook(record(name))
+             for name in ("trunk", "momentum_trunk", "projection", "momentum_projection")]
     features, next_features, latents = agent.encode(batch)
     for h in hooks:
         h.remove()

@@ -20,7 +20,10 @@ Every benchmark gets its own run directory, ``runs/bench/<experiment>/<objective
 so a variant never resumes (or overwrites) another's run; re-running the same command
 continues that run from its last checkpoint, as ``simsr.train`` does. ``--record-only``
 records what an existing run directory holds now (e.g. a run still in progress, or one
-launched by hand with ``--run-dir``) without training.
+launched by hand with ``--run-dir``) without training. SIGINT/SIGTERM/SIGHUP are passed to
+the trainer, which checkpoints and stops; what the run has so far is then recorded. A
+trainer stopped by a signal sent to it alone (not through this tool) is continued from its
+checkpoint (``--max-restarts``, default 20; the sidecar counts the restarts).
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import os
 import platform
 import shlex
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -98,7 +102,12 @@ def git_info() -> dict:
         return out.stdout.strip()
 
     status = git("status", "--porcelain", "--untracked-files=no")
-    return {"commit": git("rev-parse", "HEAD"), "dirty": bool(status) if status is not None else None}
+    return {
+        "commit": git("rev-parse", "HEAD"),
+        "dirty": bool(status) if status is not None else None,
+        # tracked files with local changes (the tree other sessions may be editing)
+        "dirty_files": [line.split(None, 1)[1] for line in status.splitlines()] if status else [],
+    }
 
 
 def read_curve(path: Path) -> list[dict]:
@@ -128,7 +137,8 @@ def summarise(curve: list[dict], total_frames: int) -> dict:
 
 
 def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
-           returncode: int | None, started: str | None) -> Path:
+           returncode: int | None, started: str | None, restarts: int = 0,
+           git: dict | None = None) -> Path:
     objective = cfg.agent.objective.name
     out_dir = Path(args.results_dir) / args.experiment / result_name(objective, args.variant)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -157,14 +167,16 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "speed": {k: cfg.agent.get(k) for k in ("precision", "channels_last", "compile")},
         "batch_size": int(cfg.agent.batch_size),
         "machine": machine_info(cfg.trainer.num_threads),
-        **git_info(),
+        **(git or git_info()),  # at launch when training, else now
         "torch": torch.__version__,
-        "started": started or previous.get("started"),
+        "started": (previous.get("started") if args.resumed else None) or started,
         "recorded": dt.datetime.now().astimezone().isoformat(timespec="seconds"),
         # Wall time of this invocation; a resumed run adds the earlier invocations' time.
         "wall_time_s": None if wall_s is None else round(
             wall_s + ((previous.get("wall_time_s") or 0.0) if args.resumed else 0.0), 1),
         "returncode": returncode,
+        # times the trainer was stopped from outside and continued from its checkpoint
+        "restarts": restarts + ((previous.get("restarts") or 0) if args.resumed else 0),
         **summarise(curve, int(cfg.trainer.total_frames)),
     }
     if wall_s is None:  # --record-only: keep what the run itself measured
@@ -191,6 +203,13 @@ def main(argv=None) -> int:
     parser.add_argument("--resumed", action="store_true",
                         help="this invocation continues an interrupted run: add its wall time to "
                              "the recorded one")
+    parser.add_argument("--extra-wall-s", type=float, default=0.0,
+                        help="seconds of earlier invocations of this run that were not recorded "
+                             "(e.g. one killed outright), added to the recorded wall time")
+    parser.add_argument("--max-restarts", type=int, default=20,
+                        help="continue a run stopped by a signal this tool did not send, at most "
+                             "this many times (0: never)")
+    parser.add_argument("--restart-delay-s", type=float, default=60.0)
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, after `--`")
     args = parser.parse_args(argv)
 
@@ -207,18 +226,44 @@ def main(argv=None) -> int:
         return 0
 
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    print(f"bench_learning: {shlex.join(command)}", flush=True)
+    git_at_launch = git_info()
     started = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, *command[1:]], cwd=REPO, env=env)
-    wall = time.perf_counter() - t0
-    path = record(args, cfg, run_dir, command, wall, proc.returncode, started)
+    state = {"proc": None, "stop": False}
+
+    def forward(signum, _frame):  # let the trainer checkpoint and stop; record what it has
+        print(f"bench_learning: got signal {signum}, passing it to the trainer", flush=True)
+        state["stop"] = True
+        if state["proc"] is not None:
+            state["proc"].send_signal(signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, forward)
+
+    restarts = 0
+    while True:
+        print(f"bench_learning: {shlex.join(command)}", flush=True)
+        state["proc"] = subprocess.Popen([sys.executable, *command[1:]], cwd=REPO, env=env)
+        returncode = state["proc"].wait()
+        complete = summarise(read_curve(run_dir / "eval.csv"), int(cfg.trainer.total_frames))["complete"]
+        # The trainer checkpoints and exits 0 on a SIGTERM/SIGINT of its own; one that this
+        # tool did not pass on came from elsewhere: continue the run (exact resume) if allowed.
+        if complete or returncode != 0 or state["stop"] or restarts >= args.max_restarts:
+            break
+        restarts += 1
+        print(f"bench_learning: the trainer stopped at an incomplete run (rc 0, not our signal); "
+              f"continuing it from its checkpoint in {args.restart_delay_s:.0f} s "
+              f"(restart {restarts}/{args.max_restarts})", flush=True)
+        time.sleep(args.restart_delay_s)
+        if state["stop"]:
+            break
+    wall = time.perf_counter() - t0 + args.extra_wall_s
+    path = record(args, cfg, run_dir, command, wall, returncode, started, restarts, git_at_launch)
     meta = json.loads(path.read_text())
-    print(f"bench_learning: rc={proc.returncode} wall={wall / 60:.1f} min "
+    print(f"bench_learning: rc={returncode} wall={wall / 60:.1f} min restarts={restarts} "
           f"final={meta['final_return_mean']} at100k={meta['return_at_100k_mean']} -> {path}", flush=True)
     print(json.dumps(meta), flush=True)
-    return proc.returncode
-
+    return returncode
 
 if __name__ == "__main__":
     sys.exit(main())

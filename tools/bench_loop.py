@@ -34,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -176,7 +177,8 @@ def main(argv=None):
     p.add_argument("--seed-steps", type=int, default=300, help="random-action agent steps before updating")
     p.add_argument("--warmup", type=int, default=20, help="first updates left out of the figures")
     p.add_argument("--threads", type=int, default=None, help="trainer.num_threads (default: the config's)")
-    p.add_argument("--run-dir", default=None, help="default: a fresh temporary directory")
+    p.add_argument("--run-dir", default=None, help="default: a fresh temporary directory, removed at the end")
+    p.add_argument("--keep", action="store_true", help="keep the temporary run directory")
     p.add_argument("overrides", nargs="*", help="Hydra overrides, after --")
     args = p.parse_args(argv)
 
@@ -198,12 +200,17 @@ def main(argv=None):
 
     validate(cfg)
     run_dir = Path(args.run_dir or tempfile.mkdtemp(prefix="bench_loop_"))
+    cleanup = args.run_dir is None and not args.keep
     probe = Probe()
     probe.install()
     from simsr.train import train
 
     start = time.perf_counter()
-    train(cfg, run_dir)
+    try:
+        train(cfg, run_dir)
+    finally:
+        if cleanup:
+            shutil.rmtree(run_dir, ignore_errors=True)
     total_s = time.perf_counter() - start
     result = probe.summary(args.warmup, repeat)
     agent = cfg.agent
@@ -221,7 +228,7 @@ def main(argv=None):
         "seed_steps": args.seed_steps,
         "run_s": round(total_s, 1),
         "loadavg_1min": round(os.getloadavg()[0], 2),
-        "run_dir": str(run_dir),
+        "run_dir": None if cleanup else str(run_dir),
     }
     print(f"\n{'per agent step':<34}{'ms':>9}")
     for key in ("step_ms", "update_ms", "sample_ms", "collect_ms", "act_ms", "env_step_ms", "buffer_add_ms",

@@ -41,6 +41,7 @@ import platform
 import statistics
 import sys
 import time
+from collections import defaultdict
 from pathlib import Path
 
 import lightning as L
@@ -56,7 +57,7 @@ from simsr.objectives import build_objective, simsr_loss
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG_DIR = str(REPO / "conf")
-UPDATES_PER_YEAR = {"500k frames, action repeat 8": 500_000 // 8 - 1000,
+UPDATES_PER_RUN = {"500k frames, action repeat 8": 500_000 // 8 - 1000,
                     "500k frames, action repeat 2": 500_000 // 2 - 1000}
 
 
@@ -298,18 +299,47 @@ def cpu_info() -> dict:
 # --------------------------------------------------------------------------- profile
 
 
-def profile(agent, batch, updates, top):
-    """torch.profiler over `updates` real training steps; forward time attributed per module."""
-    from torch.profiler import ProfilerActivity, record_function
+CATEGORIES = [  # (category, names of profiler ranges / autograd nodes it takes, whole subtree)
+    ("conv trunk forward", ("## trunk", "## momentum_trunk", "## target_trunk", "Torch-Compiled Region")),
+    ("conv trunk backward", ("ConvolutionBackward0", "CompiledFunctionBackward", "ReluBackward0",
+                             "ToCopyBackward0", "ThresholdBackward0")),
+    ("projections forward (39200 -> 50)", ("## projection", "## momentum_projection", "## target_projection")),
+    ("dynamics + SimSR forward", ("## objective", "## dynamics")),
+    ("dynamics backward", ("BaddbmmBackward0", "SliceBackward0", "ExpandBackward0", "BmmBackward0")),
+    ("actor / critic MLPs forward", ("## actor", "## critic", "## critic_target")),
+    ("linear layers backward", ("AddmmBackward0", "MmBackward0", "TBackward0")),
+    ("Adam", ("Optimizer.step", "Optimizer.zero_grad")),
+    ("EMA targets", ("aten::_foreach_lerp_",)),
+]
+HOOKED = ["trunk", "momentum_trunk", "target_trunk", "projection", "momentum_projection", "target_projection",
+          "actor", "critic", "critic_target", "objective", "dynamics"]
+
+
+def _category(name: str):
+    if name.startswith("autograd::engine::evaluate_function: "):
+        name = name.split(": ", 1)[1]
+    for category, keys in CATEGORIES:
+        for key in keys:
+            if name == key or name.startswith(key + "#") or (key.startswith(("Torch-", "Optimizer", "Compiled"))
+                                                              and name.startswith(key)):
+                return category
+    return None
+
+
+def profile_categories(owner, run, updates) -> dict:
+    """ms per update by category over `updates` updates after 2 untimed ones; `run(n, prof)`
+    runs n updates, calling prof.step() after each."""
+    from torch.profiler import ProfilerActivity, record_function, schedule
     from torch.profiler import profile as torch_profile
 
     handles, stack = [], []
-    for name in ["trunk", "momentum_trunk", "projection", "momentum_projection", "actor", "critic",
-                 "critic_target", "objective"]:
-        module = getattr(agent, name)
+    for name in HOOKED:
+        module = getattr(owner, name, None)
+        if not isinstance(module, torch.nn.Module):
+            continue
 
         def pre(_m, _inp, name=name):
-            ctx = record_function(f"## {name}.forward")
+            ctx = record_function(f"## {name}")
             ctx.__enter__()
             stack.append(ctx)
 
@@ -317,28 +347,65 @@ def profile(agent, batch, updates, top):
             stack.pop().__exit__(None, None, None)
 
         handles += [module.register_forward_pre_hook(pre), module.register_forward_hook(post)]
-    prof = torch_profile(activities=[ProfilerActivity.CPU], record_shapes=True)
-    fit_updates(agent, batch, updates, profiler=prof)
+    prof = torch_profile(activities=[ProfilerActivity.CPU], schedule=schedule(wait=1, warmup=1, active=updates))
+    with prof:
+        run(updates + 2, prof)
     for handle in handles:
         handle.remove()
-    events = prof.key_averages()
-    print(events.table(sort_by="self_cpu_time_total", row_limit=top))
-    modules = sorted(((e.key, e.cpu_time_total / 1e3 / updates) for e in events if e.key.startswith("## ")),
-                     key=lambda kv: -kv[1])
-    step_ms = sum(e.self_cpu_time_total for e in events) / 1e3 / updates
-    print("forward time per module (ms per update, inclusive):")
-    for key, ms in modules:
-        print(f"  {key[3:]:<28} {ms:8.1f}")
-    backward = [e for e in events if "backward" in e.key.lower() or e.key.startswith("autograd::engine")]
-    conv_bwd = sum(e.self_cpu_time_total for e in events if "convolution_backward" in e.key) / 1e3 / updates
-    conv_fwd = sum(e.self_cpu_time_total for e in events
-                   if e.key in ("aten::mkldnn_convolution", "aten::_convolution", "aten::thnn_conv2d",
-                                "aten::_slow_conv2d_forward", "mkldnn::_convolution_pointwise")) / 1e3 / updates
-    print(f"self time per update: total {step_ms:.1f} ms, conv forward {conv_fwd:.1f} ms, "
-          f"conv backward {conv_bwd:.1f} ms ({len(backward)} backward op kinds)")
-    return {"profile_total_ms": step_ms, "profile_conv_forward_ms": conv_fwd,
-            "profile_conv_backward_ms": conv_bwd,
-            "profile_module_forward_ms": {k[3:]: round(v, 2) for k, v in modules}}
+    totals: dict[str, float] = defaultdict(float)
+
+    def walk(event):
+        category = _category(event.name)
+        if category is not None:
+            totals[category] += event.cpu_time_total
+            return
+        for child in event.cpu_children:
+            walk(child)
+
+    roots = [e for e in prof.events() if e.cpu_parent is None and not e.name.startswith("ProfilerStep")]
+    steps = [e for e in prof.events() if e.name.startswith("ProfilerStep")]
+    for root in roots + [c for step in steps for c in step.cpu_children]:
+        walk(root)
+    total = sum(e.cpu_time_total for e in steps) or sum(e.cpu_time_total for e in roots)
+    out = {category: totals.get(category, 0.0) / 1e3 / updates for category, _ in CATEGORIES}
+    out["other (elementwise, losses, glue, Lightning)"] = max(total / 1e3 / updates - sum(out.values()), 0.0)
+    out["total"] = total / 1e3 / updates
+    return out, prof
+
+
+class ProfilerStepper(Callback):
+    def __init__(self, prof):
+        self.prof = prof
+
+    def on_train_batch_end(self, *args, **kwargs):
+        self.prof.step()
+
+
+def profile(agent, reference, batch, updates, top):
+    """torch.profiler over `updates` real training steps (and reference updates): ms per update
+    by category, side by side, and the top ops of ours by self time."""
+
+    def run_ours(n, prof):
+        trainer = L.Trainer(
+            accelerator="cpu", devices=1, max_epochs=1, limit_train_batches=n, logger=False,
+            enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+            num_sanity_val_steps=0, callbacks=[ProfilerStepper(prof)],
+        )
+        trainer.fit(agent, DataLoader(FixedBatches(batch), batch_size=None, num_workers=0))
+
+    def run_reference(n, prof):
+        for _ in range(n):
+            reference.update(batch)
+            prof.step()
+
+    ours, prof = profile_categories(agent, run_ours, updates)
+    print(prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=top))
+    ref = profile_categories(reference, run_reference, updates)[0] if reference is not None else {}
+    print(f"{'ms per update (profiled)':<48}{'ours':>9}{'reference':>11}")
+    for key, value in ours.items():
+        print(f"  {key:<46}{value:>9.1f}" + (f"{ref[key]:>11.1f}" if key in ref else ""))
+    return {"profile_ms": {k: round(v, 1) for k, v in ours.items()},
+            "profile_reference_ms": {k: round(v, 1) for k, v in ref.items()}}
 
 
 # --------------------------------------------------------------------------- main
@@ -487,7 +554,7 @@ def main(argv=None):
         extra_start = row["startup_s"] - twin["startup_s"] + max(row["act_first_s"] - twin["act_first_s"], 0)
         row["compile_vs"] = twin["variant"]
         row["compile_startup_s"] = round(extra_start, 1)
-        row["compile_saves_s"] = {k: round(saved_s * n - extra_start) for k, n in UPDATES_PER_YEAR.items()}
+        row["compile_saves_s"] = {k: round(saved_s * n - extra_start) for k, n in UPDATES_PER_RUN.items()}
         print(f"# compile ({row['variant']} vs {twin['variant']}): start-up {extra_start:.1f} s, "
               f"saves {saved_s * 1e3:.1f} ms/update -> net "
               + ", ".join(f"{v:+d} s over {k}" for k, v in row["compile_saves_s"].items()), flush=True)
@@ -495,9 +562,16 @@ def main(argv=None):
     result = {}
     if args.profile:
         first = runs[variants[0]]
-        result.update(profile(first["agent"], batch, args.profile, args.profile_top))
+        result.update(profile(first["agent"], reference, batch, args.profile, args.profile_top))
 
     info["loadavg_1min_end"] = round(os.getloadavg()[0], 2) if hasattr(os, "getloadavg") else None
+    threads, cores = info["torch_threads"], info["cpu_count"] or 1
+    others = max(info["loadavg_1min"] or 0, (info["loadavg_1min_end"] or 0) - threads)  # load not ours
+    if threads > 1 and others + threads > cores + 0.5:
+        print(f"# warning: load average ~{others:.1f} besides this run on {cores} cores: other processes compete "
+              f"for the cores, and with {info['torch_threads']} threads every parallel region can wait a "
+              f"scheduler slice for a descheduled thread; these figures are noise. Rerun when the machine "
+              f"is quiet, or compare with --threads 1.", flush=True)
     head = table[0]
     result = {
         "ms_per_update": head["ms_per_update"],

@@ -77,11 +77,15 @@ def generic_command(meta: dict) -> str:
 def row(experiment: str, runs: list[dict]) -> dict:
     first = runs[0]
     done = [m for m in runs if m.get("return_at_100k_mean") is not None]
-    pending = [m for m in runs if m.get("return_at_100k_mean") is None]
-    seeds = ", ".join(
-        str(m["seed"]) + ("" if m in done else f" (at {m.get('last_eval_frames') or 0:,} frames)")
-        for m in runs
-    )
+    pending = [m for m in runs if m.get("return_at_100k_mean") is None and not m.get("complete")]
+    def seed_label(m: dict) -> str:
+        if m in done:
+            return str(m["seed"])
+        if m.get("complete"):
+            return f"{m['seed']} (a {m['total_frames']:,}-frame run)"
+        return f"{m['seed']} (at {m.get('last_eval_frames') or 0:,} frames)"
+
+    seeds = ", ".join(seed_label(m) for m in runs)
     finals = ", ".join(
         f"{m['final_return_mean']:.0f} @ {m['last_eval_frames'] // 1000}k"
         for m in runs if m.get("final_return_mean") is not None

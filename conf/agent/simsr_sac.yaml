@@ -33,7 +33,12 @@ optim:
   alpha_betas: [0.5, 0.999]
   fused: true                      # fused Adam kernels (same maths, faster)
 
-# Speed switches (each chosen by measurement; see README "Performance").
-precision: fp32        # fp32 | bf16 (autocast of the conv encoder)
-channels_last: false
-compile: false
+# Speed switches: how fast an update runs, not what it computes (tools/bench_update.py; README
+# "Performance"). Measured on the 2-core AMD EPYC (Zen 4, AVX512-BF16, no AMX) CI machine at the
+# paper's settings. Each stays off until the pixel learning benchmark shows no loss of return
+# against fp32 on the same seed (not yet run); turn them on for speed now at your own judgement.
+precision: fp32        # fp32 | bf16: autocast of the conv trunks only; projections, L2 norm, cosines,
+                       # losses and log-probs stay fp32. bf16: ~1.5x faster per update here.
+channels_last: false   # NHWC conv trunks (oneDNN's native layout): a further ~1.15x with bf16
+compile: false         # torch.compile of the conv trunks: no measurable gain at 2 threads here
+                       # (~3% at 1 thread) for 18 s (cold cache) / 2 s (warm) of start-up
