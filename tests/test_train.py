@@ -30,7 +30,7 @@ def scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("smoke")
-    result = run_train(run_dir, "experiment=smoke", "trainer.progress_bar=false")
+    result = run_train(run_dir, "experiment=smoke", "trainer.progress_bar=false", "trainer.eval_video=true")
     assert result.returncode == 0, result.stderr[-3000:]
     return run_dir
 
@@ -63,3 +63,13 @@ def test_smoke_run_evaluates_on_schedule(smoke_run):
 
 def test_smoke_run_keeps_its_config(smoke_run):
     assert (smoke_run / ".hydra" / "config.yaml").exists()
+
+
+def test_smoke_run_writes_an_eval_video_per_evaluation(smoke_run):
+    import imageio.v2 as imageio
+
+    videos = sorted((smoke_run / "videos").glob("eval_*.mp4"))
+    assert [v.name for v in videos] == [f"eval_{f:09d}.mp4" for f in (0, 2000, 4000)]
+    frames = imageio.mimread(videos[-1], memtest=False)
+    assert len(frames) == 1000 // SMOKE_ACTION_REPEAT  # one cartpole episode
+    assert frames[0].shape == (32, 32, 3)
