@@ -74,10 +74,10 @@ class BatchedMLP(nn.Module):
 
         ``index`` selects a subset of nets (N = the subset's size); None runs them all.
         """
-        sel = slice(None) if index is None else index
         last = len(self.weights) - 1
         for layer, (w, b) in enumerate(zip(self.weights, self.biases)):
-            w, b = w[sel], b[sel]
+            if index is not None:  # indexing all nets would cost a full-size copy in backward
+                w, b = w[index], b[index]
             if x.dim() == 2:
                 x = x.unsqueeze(0).expand(w.shape[0], *x.shape)
             x = torch.baddbmm(b, x, w)
