@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from simsr.data.storage import fsync_directory
 from simsr.errors import CheckpointError
 
 FORMAT_VERSION = 1
@@ -55,7 +56,7 @@ def write_atomic(payload: dict[str, Any], path: Path) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_directory(path.parent)
 
 
 def read(path: Path) -> dict[str, Any]:
@@ -87,14 +88,6 @@ def read(path: Path) -> dict[str, Any]:
 def _first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
-
-
-def _fsync_dir(directory: Path) -> None:
-    fd = os.open(directory, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 # --------------------------------------------------------------------------- RNG states

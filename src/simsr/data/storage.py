@@ -98,7 +98,7 @@ def read_array(path: str, shape: tuple, dtype: np.dtype, crc: int) -> np.ndarray
     return array
 
 
-def _fsync_directory(directory: str) -> None:
+def fsync_directory(directory) -> None:
     fd = os.open(directory, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -116,7 +116,7 @@ def commit_manifest(directory: str, generation: int, manifest: dict) -> str:
         f.flush()
         os.fsync(f.fileno())
     os.replace(temp, final)
-    _fsync_directory(directory)
+    fsync_directory(directory)
     return name
 
 
