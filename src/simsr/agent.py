@@ -71,6 +71,7 @@ class SimSRAgent(L.LightningModule):
         # Speed switches (README "Performance"); they change how fast, not what, an update computes.
         # channels_last and compile concern the conv trunks: a states agent ignores them.
         pixels = len(obs_shape) == 3
+        self.bf16 = cfg.precision == "bf16" and pixels
         self.channels_last = bool(cfg.channels_last) and pixels
         if self.channels_last:
             self.trunk.to(memory_format=torch.channels_last)
@@ -224,7 +225,7 @@ class SimSRAgent(L.LightningModule):
         """bf16 autocast for the conv trunks only (``precision: bf16``): the callers convert the
         trunk's features to fp32 before the projection, so the L2 normalisation, the cosine
         matrices, every loss and the log-probabilities are computed in fp32."""
-        if self.cfg.precision == "bf16":
+        if self.bf16:  # a states agent's MLP trunk stays fp32
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
         return nullcontext()
 
