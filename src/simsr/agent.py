@@ -122,7 +122,7 @@ class SimSRAgent(L.LightningModule):
         batch = self.sample_batch(dataloader_iter)  # B_i ~ D
         features, next_features, latents = self.encode(batch)
         critic_loss = self.critic_loss(latents, next_features, batch)  # train value function (SAC)
-        repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. 9, 5)
+        repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. batchwise_mse_loss, dynamics_loss)
         self.step([critic_opt, encoder_opt, *objective_opt], critic_loss + repr_loss)
 
         if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
