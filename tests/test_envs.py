@@ -244,7 +244,7 @@ def test_unknown_task_lists_valid_tasks():
     with pytest.raises(ConfigError) as info:
         make_env("cartpole", "foo")
     assert str(info.value) == (
-        "unknown task 'cartpole_foo': valid tasks for domain 'cartpole' are balance, "
+        "unknown DMC task task='foo' for domain=cartpole; valid: balance, "
         "balance_sparse, swingup, swingup_sparse, two_poles, three_poles"
     )
 
@@ -253,7 +253,7 @@ def test_unknown_domain_lists_domains():
     with pytest.raises(ConfigError) as info:
         make_env("cartpol", "swingup")
     msg = str(info.value)
-    assert "\n" not in msg and msg.startswith("unknown domain 'cartpol': valid domains are")
+    assert "\n" not in msg and msg.startswith("unknown DMC domain domain='cartpol'; valid: ")
     for domain in ("cartpole", "walker", "quadruped", "ball_in_cup"):
         assert domain in msg
 

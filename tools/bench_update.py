@@ -25,6 +25,7 @@ ratios (robust to the load of a shared machine drifting during the run).
     .venv/bin/python tools/bench_update.py                       # config defaults vs reference
     .venv/bin/python tools/bench_update.py --variants default,fp32,bf16,bf16+cl,bf16+cl+compile
     .venv/bin/python tools/bench_update.py --precision fp32 --channels-last false --profile 2
+    .venv/bin/python tools/bench_update.py --variants fp32,bf16+cl --flops  # arithmetic per update
 
 A variant is ``default`` (the composed config, after ``--precision/--channels-last/--compile``
 and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``cl`` (channels_last),
@@ -408,6 +409,62 @@ def profile(agent, reference, batch, updates, top):
             "profile_reference_ms": {k: round(v, 1) for k, v in ref.items()}}
 
 
+# --------------------------------------------------------------------------- FLOPs
+
+
+def _gflop_split(counter, updates: int) -> dict:
+    ops = counter.get_flop_counts().get("Global", {})
+    conv = sum(v for op, v in ops.items() if "convolution" in str(op))
+    total = sum(ops.values())
+    return {"conv_gflop": round(conv / updates / 1e9, 2), "other_gflop": round((total - conv) / updates / 1e9, 2),
+            "total_gflop": round(total / updates / 1e9, 2)}
+
+
+def count_flops(agent, reference, batch) -> dict:
+    """GFLOP per update, averaged over one (even, odd) pair: convolutions (forward and backward)
+    and everything else torch counts (matmuls: linear layers, the dynamics ensemble, the B x B
+    cosine matrices). Adam, EMA and elementwise work are memory-bound and not counted. These are
+    the arithmetic each update must do whatever the precision, the work a faster kernel can only
+    run at a higher rate, never skip."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    assert int(agent.num_updates) % 2 == 0
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fit_updates(agent, batch, 2)
+    out = {"ours": _gflop_split(counter, 2)}
+    if reference is not None:
+        assert reference.step_count % 2 == 0
+        counter = FlopCounterMode(display=False)
+        with counter:
+            reference.run(batch, 2)
+        out["reference"] = _gflop_split(counter, 2)
+    return out
+
+
+def print_flops(flops: dict, table: list, ref_ms) -> dict:
+    """The FLOP counts, the rate each variant and the reference reached, and what 6x would need."""
+    ours = flops["ours"]
+    print(f"\n{'GFLOP per update':<22}{'conv':>8}{'other':>8}{'total':>8}")
+    for who, f in flops.items():
+        print(f"{who:<22}{f['conv_gflop']:>8.1f}{f['other_gflop']:>8.1f}{f['total_gflop']:>8.1f}")
+    out = {"flops": flops}
+    if ref_ms is None:
+        return out
+    ref = flops["reference"]
+    out["flop_ratio"] = round(ref["total_gflop"] / ours["total_gflop"], 2)
+    out["reference_gflops_per_s"] = round(ref["total_gflop"] / (ref_ms / 1e3), 1)
+    out["gflops_per_s"] = {row["variant"]: round(ours["total_gflop"] / (row["ms_per_update"] / 1e3), 1)
+                           for row in table}
+    out["gflops_per_s_for_6x"] = round(ours["total_gflop"] / (ref_ms / 6e3), 1)
+    print(f"# the reference does {out['flop_ratio']:.2f}x our arithmetic; it runs at "
+          f"{out['reference_gflops_per_s']:.0f} GFLOP/s (fp32); ours at "
+          + ", ".join(f"{v:.0f} ({k})" for k, v in out["gflops_per_s"].items())
+          + f"; a 6x speedup needs {out['gflops_per_s_for_6x']:.0f} GFLOP/s, "
+          f"{out['gflops_per_s_for_6x'] / out['reference_gflops_per_s']:.1f}x the reference's rate", flush=True)
+    return out
+
+
 # --------------------------------------------------------------------------- main
 
 
@@ -439,6 +496,8 @@ def main(argv=None):
     p.add_argument("--profile", type=int, default=0, metavar="N",
                    help="after timing, torch.profiler over N updates of the first variant")
     p.add_argument("--profile-top", type=int, default=25)
+    p.add_argument("--flops", action="store_true",
+                   help="after timing, count the FLOPs of one update pair (ours and the reference)")
     args = p.parse_args(argv)
 
     if args.threads:
@@ -560,6 +619,8 @@ def main(argv=None):
               + ", ".join(f"{v:+d} s over {k}" for k, v in row["compile_saves_s"].items()), flush=True)
 
     result = {}
+    if args.flops:
+        result.update(print_flops(count_flops(runs[variants[0]]["agent"], reference, batch), table, ref_ms))
     if args.profile:
         first = runs[variants[0]]
         result.update(profile(first["agent"], reference, batch, args.profile, args.profile_top))

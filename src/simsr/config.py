@@ -272,19 +272,9 @@ def _check_objective(c: _Checks) -> None:
 
 
 def _check_task(c: _Checks) -> None:
-    from simsr.envs import all_tasks  # noqa: PLC0415
+    from simsr.envs.dmc import check_task  # noqa: PLC0415
 
-    domain, task = c.get("env.domain"), c.get("env.task")
-    tasks = all_tasks()
-    domains = list(dict.fromkeys(d for d, _ in tasks))
-    if domain not in domains:
-        raise ConfigError(f"unknown DMC domain env.domain={_show(domain)}; valid: {', '.join(domains)}")
-    names = [t for d, t in tasks if d == domain]
-    if task not in names:
-        raise ConfigError(
-            f"unknown DMC task env.task={_show(task)} for env.domain={domain}; valid: "
-            f"{', '.join(names)}"
-        )
+    check_task(c.get("env.domain"), c.get("env.task"), "env.domain", "env.task")
 
 
 # -- formatting helpers

@@ -27,16 +27,16 @@ def all_tasks() -> tuple[tuple[str, str], ...]:
     return tuple((d, t) for d, t in import_suite().ALL_TASKS)
 
 
-def _check_task(domain: str, task: str) -> None:
+def check_task(domain: Any, task: Any, domain_key: str = "domain", task_key: str = "task") -> None:
+    """A one-line ConfigError naming the bad value (as ``<key>=<value>``) and the valid choices."""
     tasks = all_tasks()
     domains = list(dict.fromkeys(d for d, _ in tasks))
     if domain not in domains:
-        raise ConfigError(f"unknown domain {domain!r}: valid domains are {', '.join(domains)}")
+        raise ConfigError(f"unknown DMC domain {domain_key}={domain!r}; valid: {', '.join(domains)}")
     names = [t for d, t in tasks if d == domain]
     if task not in names:
         raise ConfigError(
-            f"unknown task '{domain}_{task}': valid tasks for domain {domain!r} are "
-            f"{', '.join(names)}"
+            f"unknown DMC task {task_key}={task!r} for {domain_key}={domain}; valid: {', '.join(names)}"
         )
 
 
@@ -62,7 +62,7 @@ class DMCEnv:
     def __init__(self, domain: str, task: str, seed: int, obs_type: str, action_repeat: int,
                  frame_stack: int, image_size: int, camera_id: int | None, render_quality: str):
         suite = import_suite()
-        _check_task(domain, task)
+        check_task(domain, task)
         self.domain, self.task, self.seed = domain, task, seed
         self.obs_type, self.action_repeat = obs_type, action_repeat
         self.image_size, self.render_quality = image_size, render_quality
