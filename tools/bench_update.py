@@ -442,6 +442,19 @@ def count_flops(agent, reference, batch) -> dict:
     return out
 
 
+def matmul_gflops_per_s(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> float:
+    """The rate this machine reaches on the easiest arithmetic there is (one large square
+    matmul, the current torch threads): a practical ceiling for any update's FLOP rate."""
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    a @ b  # warm-up
+    times = []
+    for _ in range(reps):
+        start = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - start)
+    return 2 * n**3 / statistics.median(times) / 1e9
+
+
 def print_flops(flops: dict, table: list, ref_ms) -> dict:
     """The FLOP counts, the rate each variant and the reference reached, and what 6x would need."""
     ours = flops["ours"]
@@ -457,11 +470,15 @@ def print_flops(flops: dict, table: list, ref_ms) -> dict:
     out["gflops_per_s"] = {row["variant"]: round(ours["total_gflop"] / (row["ms_per_update"] / 1e3), 1)
                            for row in table}
     out["gflops_per_s_for_6x"] = round(ours["total_gflop"] / (ref_ms / 6e3), 1)
+    out["matmul_gflops_per_s"] = {"fp32": round(matmul_gflops_per_s(torch.float32), 1),
+                                  "bf16": round(matmul_gflops_per_s(torch.bfloat16), 1)}
     print(f"# the reference does {out['flop_ratio']:.2f}x our arithmetic; it runs at "
           f"{out['reference_gflops_per_s']:.0f} GFLOP/s (fp32); ours at "
           + ", ".join(f"{v:.0f} ({k})" for k, v in out["gflops_per_s"].items())
           + f"; a 6x speedup needs {out['gflops_per_s_for_6x']:.0f} GFLOP/s, "
-          f"{out['gflops_per_s_for_6x'] / out['reference_gflops_per_s']:.1f}x the reference's rate", flush=True)
+          f"{out['gflops_per_s_for_6x'] / out['reference_gflops_per_s']:.1f}x the reference's rate; a large "
+          f"matmul runs at {out['matmul_gflops_per_s']['fp32']:.0f} GFLOP/s (fp32), "
+          f"{out['matmul_gflops_per_s']['bf16']:.0f} (bf16)", flush=True)
     return out
 
 
