@@ -34,10 +34,19 @@ def random_batch(batch_size=16, obs_shape=OBS_SHAPE, seed=0):
     }
 
 
-def fit_updates(agent, updates, batch=None):
+class ReseedEachUpdate(L.Callback):
+    def __init__(self, seed):
+        self.seed = seed
+
+    def on_train_batch_start(self, *args):
+        torch.manual_seed(self.seed)
+
+
+def fit_updates(agent, updates, batch=None, callbacks=()):
     trainer = L.Trainer(
         accelerator="cpu", max_epochs=1, limit_train_batches=updates, logger=False,
         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+        callbacks=list(callbacks),
     )
     loader = DataLoader(FixedBatches(batch or random_batch()), batch_size=None)
     trainer.fit(agent, loader)
@@ -69,6 +78,37 @@ def test_one_update_moves_every_trained_group():
                   "momentum_trunk.", "momentum_projection.", "critic_target."]:
         assert changed(before, after, group), f"{group} did not change"
     assert int(agent.num_updates) == 1
+
+
+@pytest.mark.parametrize("encoder_update", ["per_loss", "summed"])
+def test_encoder_step_is_one_adam_step_per_loss_or_one_on_the_sum(encoder_update):
+    """Adam's first step moves a parameter by -lr * g / (|g| + eps). per_loss: the encoder takes
+    the critic's step on the critic loss's gradient and the encoder's step on the SimSR + NLL
+    gradient, both taken at the starting parameters; summed: one step on the sum."""
+    agent, cfg = make_agent([f"agent.encoder_update={encoder_update}"])
+    twin, _ = make_agent([f"agent.encoder_update={encoder_update}"])
+    batch = random_batch()
+    encoder = [*twin.trunk.parameters(), *twin.projection.parameters()]
+    torch.manual_seed(7)  # the draws of one training_step, in its order
+    features, next_features, latents = twin.encode(batch)
+    g_critic = torch.autograd.grad(twin.critic_loss(latents, next_features, batch), encoder, retain_graph=True)
+    g_repr = torch.autograd.grad(twin.objective(latents, batch)[0], encoder)
+
+    before = [p.detach().clone() for p in [*agent.trunk.parameters(), *agent.projection.parameters()]]
+    fit_updates(agent, 1, batch, callbacks=[ReseedEachUpdate(7)])
+    after = [*agent.trunk.parameters(), *agent.projection.parameters()]
+
+    def adam_first_step(g, lr):
+        return -lr * g / (g.abs() + 1e-8)
+
+    lr_critic, lr_encoder = cfg.agent.optim.critic_lr, cfg.agent.optim.encoder_lr
+    for p0, p1, gc, gr in zip(before, after, g_critic, g_repr):
+        if encoder_update == "per_loss":
+            expected = adam_first_step(gc, lr_critic) + adam_first_step(gr, lr_encoder)
+        else:
+            expected = adam_first_step(gc + gr, lr_encoder)
+        # atol: float32 rounding of two successive steps on parameters ~0.1 (a step is ~1e-3)
+        torch.testing.assert_close(p1.detach() - p0, expected, rtol=1e-4, atol=1e-7)
 
 
 def test_targets_move_only_by_ema():

@@ -165,6 +165,7 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "overrides": args.overrides,
         "run_dir": str(run_dir),
         "speed": {k: cfg.agent.get(k) for k in ("precision", "channels_last", "compile")},
+        "encoder_update": cfg.agent.get("encoder_update"),
         "batch_size": int(cfg.agent.batch_size),
         "machine": machine_info(cfg.trainer.num_threads),
         **(git or git_info()),  # at launch when training, else now

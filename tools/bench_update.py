@@ -29,7 +29,8 @@ ratios (robust to the load of a shared machine drifting during the run).
 
 A variant is ``default`` (the composed config, after ``--precision/--channels-last/--compile``
 and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``cl`` (channels_last),
-``compile``; what it does not name is off. The last line printed is one JSON object.
+``compile``, ``summed`` (``agent.encoder_update=summed``); what it does not name is off (and
+``per_loss``). The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -77,16 +78,17 @@ def switches_of(variant: str, defaults: dict) -> dict:
     if variant == "default":
         return dict(defaults)
     tokens = set(variant.split("+"))
-    unknown = tokens - {"fp32", "bf16", "cl", "compile"}
+    unknown = tokens - {"fp32", "bf16", "cl", "compile", "summed"}
     if unknown or ("fp32" in tokens and "bf16" in tokens):
         sys.exit(f"bench_update: bad variant {variant!r}; use default or e.g. bf16+cl+compile")
     return {"precision": "bf16" if "bf16" in tokens else "fp32",
-            "channels_last": "cl" in tokens, "compile": "compile" in tokens}
+            "channels_last": "cl" in tokens, "compile": "compile" in tokens,
+            "encoder_update": "summed" if "summed" in tokens else "per_loss"}
 
 
 def switch_overrides(sw: dict) -> list[str]:
     return [f"agent.precision={sw['precision']}", f"agent.channels_last={str(sw['channels_last']).lower()}",
-            f"agent.compile={str(sw['compile']).lower()}"]
+            f"agent.compile={str(sw['compile']).lower()}", f"agent.encoder_update={sw['encoder_update']}"]
 
 
 # --------------------------------------------------------------------------- data
@@ -526,7 +528,7 @@ def main(argv=None):
         overrides.append(f"env.image_size={args.image_size}")
     base = compose(overrides)
     defaults = {"precision": base.agent.precision, "channels_last": bool(base.agent.channels_last),
-                "compile": bool(base.agent.get("compile", False))}
+                "compile": bool(base.agent.get("compile", False)), "encoder_update": base.agent.encoder_update}
     for key, value in [("precision", args.precision), ("channels_last", args.channels_last), ("compile", args.compile)]:
         if value is not None:
             defaults[key] = value
@@ -598,8 +600,8 @@ def main(argv=None):
     all_refs = [t for run in runs.values() for t in run["ref"]]
     ref_ms = statistics.median(all_refs) * 1e3 if all_refs else None
     print()
-    print(f"{'variant':<22}{'precision':>10}{'ch_last':>8}{'compile':>8}{'ms/update':>11}{'speedup':>9}"
-          f"{'1st update s':>13}{'act ms':>8}")
+    print(f"{'variant':<22}{'precision':>10}{'ch_last':>8}{'compile':>8}{'encoder':>9}{'ms/update':>11}"
+          f"{'speedup':>9}{'1st update s':>13}{'act ms':>8}")
     table = []
     for name, run in runs.items():
         ms = statistics.median(run["ours"]) * 1e3
@@ -613,17 +615,19 @@ def main(argv=None):
                "pairs_ms": [round(t * 1e3, 1) for t in run["ours"]]}
         table.append(row)
         print(f"{name:<22}{sw['precision']:>10}{str(sw['channels_last']):>8}{str(sw['compile']):>8}"
-              f"{ms:>11.1f}{(f'{speedup:.2f}x' if speedup else '-'):>9}{run['first_update_s']:>13.2f}"
+              f"{sw['encoder_update']:>9}{ms:>11.1f}{(f'{speedup:.2f}x' if speedup else '-'):>9}{run['first_update_s']:>13.2f}"
               f"{run['act_ms']:>8.1f}")
     if ref_ms is not None:
-        print(f"{'reference (official)':<22}{'fp32':>10}{'False':>8}{'False':>8}{ref_ms:>11.1f}{'1.00x':>9}")
+        print(f"{'reference (official)':<22}{'fp32':>10}{'False':>8}{'False':>8}{'per_loss':>9}{ref_ms:>11.1f}"
+              f"{'1.00x':>9}")
 
     # does compile pay for itself? compare each compiled variant with the same switches uncompiled
     for row in table:
         if not row["compile"]:
             continue
         twin = next((r for r in table if not r["compile"] and r["precision"] == row["precision"]
-                     and r["channels_last"] == row["channels_last"]), None)
+                     and r["channels_last"] == row["channels_last"]
+                     and r["encoder_update"] == row["encoder_update"]), None)
         if twin is None:
             continue
         saved_s = (twin["ms_per_update"] - row["ms_per_update"]) / 1e3
@@ -659,6 +663,7 @@ def main(argv=None):
         "precision": head["precision"],
         "channels_last": head["channels_last"],
         "compile": head["compile"],
+        "encoder_update": head["encoder_update"],
         "batch_size": int(base.agent.batch_size),
         "obs_shape": list(obs_shape),
         "action_dim": args.action_dim,

@@ -22,6 +22,11 @@ critic:
   encoder_tau: 0.05          # momentum encoder EMA
   target_update_every: 2
 
+# How the value loss and the representation loss (SimSR + NLL) train the shared encoder:
+# per_loss: each takes its own Adam step on it (Algorithm 1's separate lines; official code);
+# summed: one backward of their sum, one Adam step (one conv backward pass fewer per update).
+encoder_update: per_loss
+
 optim:
   critic_lr: 1.0e-3
   encoder_lr: 1.0e-3

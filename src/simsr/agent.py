@@ -89,9 +89,13 @@ class SimSRAgent(L.LightningModule):
             return torch.optim.Adam(params, lr=lr, betas=tuple(betas), weight_decay=weight_decay,
                                     fused=bool(o.fused))
 
+        encoder = [*self.trunk.parameters(), *self.projection.parameters()]
+        # per_loss: the critic's optimiser holds the encoder too (official code), so that the
+        # value loss and the representation loss each take their own Adam step on it
+        critic = [*self.critic.parameters(), *(encoder if self.cfg.encoder_update == "per_loss" else [])]
         groups = [
-            adam(self.critic.parameters(), o.critic_lr),
-            adam([*self.trunk.parameters(), *self.projection.parameters()], o.encoder_lr),
+            adam(critic, o.critic_lr),
+            adam(encoder, o.encoder_lr),
             adam(self.actor.parameters(), o.actor_lr),
             adam([self.log_alpha], o.alpha_lr, betas=o.alpha_betas),
         ]
@@ -111,9 +115,9 @@ class SimSRAgent(L.LightningModule):
 
         The batch is drawn here, not prefetched by Lightning, so that it is sampled after the
         latest transition was added (as in Algorithm 1) and a resumed run samples exactly what
-        the uninterrupted one would. The critic loss, the SimSR loss and the dynamics NLL are
-        computed from one encoder pass and stepped together (each parameter group by its own
-        Adam); the official code steps them one after another, re-encoding in between.
+        the uninterrupted one would. The critic loss and the SimSR + dynamics NLL loss
+        are computed from one encoder pass, and each takes its own Adam step on the encoder;
+        the official code computes them one after another, re-encoding in between.
         See docs/objectives.md.
         """
         critic_opt, encoder_opt, actor_opt, alpha_opt, objective_opt = self._optimizers_by_role()
@@ -123,7 +127,7 @@ class SimSRAgent(L.LightningModule):
         features, next_features, latents = self.encode(batch)
         critic_loss = self.critic_loss(latents, next_features, batch)  # train value function (SAC)
         repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. batchwise_mse_loss, dynamics_loss)
-        self.step([critic_opt, encoder_opt, *objective_opt], critic_loss + repr_loss)
+        self.step_value_and_encoder(critic_loss, repr_loss, critic_opt, [encoder_opt, *objective_opt])
 
         if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
             actor_loss, alpha_loss, actor_metrics = self.actor_loss(features.detach(), latents)
@@ -189,6 +193,34 @@ class SimSRAgent(L.LightningModule):
         soft_update(self.momentum_trunk, self.trunk, self.cfg.critic.encoder_tau)
         soft_update(self.momentum_projection, self.projection, self.cfg.critic.encoder_tau)
 
+    def step_value_and_encoder(self, critic_loss, repr_loss, critic_opt, repr_opts):
+        """``encoder_update: per_loss`` (Algorithm 1's separate "train" lines, the official code):
+        the critic loss steps the critic's Adam (Q heads and encoder) and the representation loss
+        steps the encoder's and the dynamics' Adams, each on its own loss's gradient, so Adam
+        normalises each loss's pull on the encoder on its own. ``summed``: one backward of the sum
+        and one Adam step per group: one conv backward pass fewer, but the larger gradient then
+        dominates the encoder's step."""
+        if self.cfg.encoder_update == "summed":
+            self.step([critic_opt, *repr_opts], critic_loss + repr_loss)
+        else:
+            self.step_each([(critic_loss, [critic_opt]), (repr_loss, repr_opts)])
+
+    def step_each(self, losses):
+        """Each (loss, optimisers) pair steps its optimisers on the gradient of its own loss. The
+        losses share one graph (one encoder pass): every gradient is taken before any step."""
+        grads = []
+        for i, (loss, optimizers) in enumerate(losses):
+            for opt in optimizers:
+                opt.zero_grad(set_to_none=True)
+            self.manual_backward(loss, retain_graph=i + 1 < len(losses))
+            grads.append([(p, p.grad) for opt in optimizers for group in opt.param_groups
+                          for p in group["params"]])
+        for (_, optimizers), loss_grads in zip(losses, grads):
+            for p, grad in loss_grads:
+                p.grad = grad
+            for opt in optimizers:
+                opt.step()
+
     def step(self, optimizers, loss: torch.Tensor):
         for opt in optimizers:
             opt.zero_grad(set_to_none=True)
@@ -218,6 +250,10 @@ class SimSRAgent(L.LightningModule):
         to bf16 and the ReLUs around the convs, which run as eager oneDNN kernels. Static
         shapes (``dynamic=False``): a few graphs, one per (batch size, grad mode): the update's
         B with grad, B and 2B without, and 1 for acting. Start-up: see README "Performance"."""
+        if self.cfg.encoder_update == "per_loss":
+            # the per-loss backward passes share one graph (retain_graph=True), which a compiled
+            # backward that donates its buffers refuses (the error message names this switch)
+            torch._functorch.config.donated_buffer = False
         for module in (self.trunk, self.momentum_trunk):
             module.compile(dynamic=False)
 

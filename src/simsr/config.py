@@ -36,6 +36,7 @@ from simsr.errors import ConfigError, SimSRError
 
 # Choices the code below conf/ accepts (agent.py, envs/, Lightning).
 PRECISIONS = ("fp32", "bf16")  # agent.autocast
+ENCODER_UPDATES = ("per_loss", "summed")  # agent.encoder_update
 ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")  # Lightning names for one device
 MAX_SEED = 2**32 - 1  # dm_control task RNG (numpy RandomState)
 _BASIC_SWEEPER = "hydra._internal.core_plugins.basic_sweeper.BasicSweeper"
@@ -155,6 +156,7 @@ def validate(cfg: DictConfig) -> None:
     c.betas("agent.optim.alpha_betas")
     c.boolean("agent.optim.fused")
     c.choice("agent.precision", PRECISIONS)
+    c.choice("agent.encoder_update", ENCODER_UPDATES)
     c.boolean("agent.channels_last")
     c.boolean("agent.compile")
     _check_objective(c)

@@ -1,0 +1,112 @@
+"""How hard each loss pulls on the encoder at a checkpoint: gradient norms and directions.
+
+Loads a run's checkpoint and its replay save, samples batches as training does, and for each
+batch takes the gradient on the online encoder (conv trunk + projection) of every loss of one
+update separately: the critic loss, the SimSR loss and the dynamics NLL (each with its
+configured weight). Prints their norms, the cosine between the critic's and the
+representation loss's gradients, and the loss and distance scales (mean target vs mean
+latent cosine distance: a target above 2 is out of a cosine distance's reach).
+
+Under ``agent.encoder_update=summed`` Adam normalises the sum of these gradients, so a loss
+whose gradient is much smaller than another's barely moves the encoder; under ``per_loss``
+each takes a normalised step of its own (docs/objectives.md, "One update").
+
+    .venv/bin/python tools/grad_scales.py runs/bench/cartpole_swingup/simsr/seed1
+    .venv/bin/python tools/grad_scales.py path/to/ckpt-000050000.pt --batches 8
+
+The last line printed is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from pathlib import Path
+
+import torch
+from omegaconf import OmegaConf
+
+import simsr  # noqa: F401  (MUJOCO_GL default)
+from simsr import checkpoint
+from simsr.agent import SimSRAgent
+from simsr.data import ReplayBuffer
+
+
+def checkpoint_path(target: Path) -> Path:
+    if target.is_file():
+        return target
+    found = checkpoint.list_checkpoints(target / "checkpoints") if target.is_dir() else []
+    if not found:
+        sys.exit(f"grad_scales: no checkpoint at {target} (give a ckpt-*.pt or a run directory)")
+    return found[-1]
+
+
+def encoder_gradient(loss: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
+    grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+    return torch.cat([(g if g is not None else torch.zeros_like(p)).flatten() for g, p in zip(grads, params)])
+
+
+def measure(agent: SimSRAgent, batch: dict, seed: int) -> dict:
+    """Per-loss encoder gradients of one update's losses on `batch` (the same random draws for
+    every loss: the sampled next action, the ensemble member, the sample's noise)."""
+    objective = agent.objective
+    params = [*agent.trunk.parameters(), *agent.projection.parameters()]
+    torch.manual_seed(seed)
+    features, next_features, latents = agent.encode(batch)
+    critic_loss = agent.critic_loss(latents, next_features, batch)
+    rng = torch.get_rng_state()
+    _, metrics = objective(latents, batch)
+    parts = {"critic": critic_loss}
+    for name, weights in [("simsr", (objective.simsr_weight, 0.0)), ("nll", (0.0, objective.dynamics_weight))]:
+        if not hasattr(objective, "dynamics_weight"):  # simsr_basic: no NLL
+            break
+        saved = objective.simsr_weight, objective.dynamics_weight
+        objective.simsr_weight, objective.dynamics_weight = weights
+        torch.set_rng_state(rng)
+        parts[name] = objective(latents, batch)[0]
+        objective.simsr_weight, objective.dynamics_weight = saved
+    grads = {name: encoder_gradient(loss, params) for name, loss in parts.items()}
+    representation = sum(g for name, g in grads.items() if name != "critic")
+    out = {f"grad_norm_{name}": float(g.norm()) for name, g in grads.items()}
+    out["grad_norm_representation"] = float(representation.norm())
+    out["cosine_critic_representation"] = float(
+        torch.nn.functional.cosine_similarity(grads["critic"], representation, dim=0))
+    out["critic_loss"] = float(critic_loss.detach())
+    out.update({k: float(v) for k, v in metrics.items() if k != "member"})
+    return out
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("target", type=Path, help="a checkpoint file or a run directory (its newest checkpoint)")
+    p.add_argument("--batches", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=None)
+    args = p.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+
+    path = checkpoint_path(args.target)
+    payload = checkpoint.read(path)
+    cfg = OmegaConf.create(payload["config"])
+    agent = SimSRAgent(tuple(payload["obs_shape"]), int(payload["action_dim"]), cfg.agent)
+    agent.load_state_dict(payload["agent"])
+    buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
+                                         payload["replay_manifest"], seed=args.seed)
+    rows = []
+    for i in range(args.batches):
+        batch = {k: torch.from_numpy(v) for k, v in buffer.sample(int(cfg.agent.batch_size)).items()}
+        rows.append(measure(agent, batch, args.seed + i))
+    summary = {key: statistics.median(r[key] for r in rows) for key in rows[0]}
+    print(f"# {path}: frames {payload['frames']}, {len(buffer)} transitions, "
+          f"{args.batches} batches of {cfg.agent.batch_size} (medians)")
+    for key, value in summary.items():
+        print(f"  {key:<34}{value:>12.4g}")
+    print(json.dumps({"checkpoint": str(path), "frames": payload["frames"], "batches": args.batches, **summary}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
