@@ -422,25 +422,28 @@ def _gflop_split(counter, updates: int) -> dict:
             "total_gflop": round(total / updates / 1e9, 2)}
 
 
-def count_flops(agent, reference, batch) -> dict:
-    """GFLOP per update, averaged over one (even, odd) pair: convolutions (forward and backward)
-    and everything else torch counts (matmuls: linear layers, the dynamics ensemble, the B x B
-    cosine matrices). Adam, EMA and elementwise work are memory-bound and not counted. These are
-    the arithmetic each update must do whatever the precision, the work a faster kernel can only
-    run at a higher rate, never skip."""
+def count_flops(agents: dict, reference, batch) -> dict:
+    """GFLOP per update of each variant's agent and of the reference, averaged over one (even,
+    odd) pair: convolutions (forward and backward) and everything else torch counts (matmuls:
+    linear layers, the dynamics ensemble, the B x B cosine matrices). Adam, EMA and elementwise
+    work are memory-bound and not counted. This is the arithmetic an update must do whatever the
+    precision: a faster kernel can run it at a higher rate, never skip it. (Inside a compiled
+    region torch counts nothing: count a variant without compile.)"""
     from torch.utils.flop_counter import FlopCounterMode
 
-    assert int(agent.num_updates) % 2 == 0
-    counter = FlopCounterMode(display=False)
-    with counter:
-        fit_updates(agent, batch, 2)
-    out = {"ours": _gflop_split(counter, 2)}
-    if reference is not None:
-        assert reference.step_count % 2 == 0
+    def count(run):
         counter = FlopCounterMode(display=False)
         with counter:
-            reference.run(batch, 2)
-        out["reference"] = _gflop_split(counter, 2)
+            run()
+        return _gflop_split(counter, 2)
+
+    out = {}
+    for name, agent in agents.items():
+        assert int(agent.num_updates) % 2 == 0
+        out[name] = count(lambda: fit_updates(agent, batch, 2))
+    if reference is not None:
+        assert reference.step_count % 2 == 0
+        out["reference"] = count(lambda: reference.run(batch, 2))
     return out
 
 
@@ -458,26 +461,26 @@ def matmul_gflops_per_s(dtype: torch.dtype, n: int = 2048, reps: int = 5) -> flo
 
 
 def print_flops(flops: dict, table: list, ref_ms) -> dict:
-    """The FLOP counts, the rate each variant and the reference reached, and what 6x would need."""
-    ours = flops["ours"]
+    """The FLOP counts, the rate each variant and the reference reached, and what 6x would need
+    (for the first variant, at its own arithmetic)."""
     print(f"\n{'GFLOP per update':<22}{'conv':>8}{'other':>8}{'total':>8}")
     for who, f in flops.items():
         print(f"{who:<22}{f['conv_gflop']:>8.1f}{f['other_gflop']:>8.1f}{f['total_gflop']:>8.1f}")
     out = {"flops": flops}
     if ref_ms is None:
         return out
-    ref = flops["reference"]
-    out["flop_ratio"] = round(ref["total_gflop"] / ours["total_gflop"], 2)
+    ref, head = flops["reference"], flops[table[0]["variant"]]
+    out["flop_ratio"] = round(ref["total_gflop"] / head["total_gflop"], 2)
     out["reference_gflops_per_s"] = round(ref["total_gflop"] / (ref_ms / 1e3), 1)
-    out["gflops_per_s"] = {row["variant"]: round(ours["total_gflop"] / (row["ms_per_update"] / 1e3), 1)
+    out["gflops_per_s"] = {row["variant"]: round(flops[row["variant"]]["total_gflop"] / (row["ms_per_update"] / 1e3), 1)
                            for row in table}
-    out["gflops_per_s_for_6x"] = round(ours["total_gflop"] / (ref_ms / 6e3), 1)
+    out["gflops_per_s_for_6x"] = round(head["total_gflop"] / (ref_ms / 6e3), 1)
     out["matmul_gflops_per_s"] = {"fp32": round(matmul_gflops_per_s(torch.float32), 1),
                                   "bf16": round(matmul_gflops_per_s(torch.bfloat16), 1)}
-    print(f"# the reference does {out['flop_ratio']:.2f}x our arithmetic; it runs at "
+    print(f"# the reference does {out['flop_ratio']:.2f}x the arithmetic of {table[0]['variant']}; it runs at "
           f"{out['reference_gflops_per_s']:.0f} GFLOP/s (fp32); ours at "
           + ", ".join(f"{v:.0f} ({k})" for k, v in out["gflops_per_s"].items())
-          + f"; a 6x speedup needs {out['gflops_per_s_for_6x']:.0f} GFLOP/s, "
+          + f"; 6x for {table[0]['variant']} needs {out['gflops_per_s_for_6x']:.0f} GFLOP/s, "
           f"{out['gflops_per_s_for_6x'] / out['reference_gflops_per_s']:.1f}x the reference's rate; a large "
           f"matmul runs at {out['matmul_gflops_per_s']['fp32']:.0f} GFLOP/s (fp32), "
           f"{out['matmul_gflops_per_s']['bf16']:.0f} (bf16)", flush=True)
@@ -516,7 +519,7 @@ def main(argv=None):
                    help="after timing, torch.profiler over N updates of the first variant")
     p.add_argument("--profile-top", type=int, default=25)
     p.add_argument("--flops", action="store_true",
-                   help="after timing, count the FLOPs of one update pair (ours and the reference)")
+                   help="after timing, count the FLOPs of one update pair (each variant and the reference)")
     args = p.parse_args(argv)
 
     if args.threads:
@@ -641,7 +644,8 @@ def main(argv=None):
 
     result = {}
     if args.flops:
-        result.update(print_flops(count_flops(runs[variants[0]]["agent"], reference, batch), table, ref_ms))
+        agents = {name: run["agent"] for name, run in runs.items()}
+        result.update(print_flops(count_flops(agents, reference, batch), table, ref_ms))
     if args.profile:
         first = runs[variants[0]]
         result.update(profile(first["agent"], reference, batch, args.profile, args.profile_top))

@@ -57,16 +57,17 @@ def measure(agent: SimSRAgent, batch: dict, seed: int) -> dict:
     features, next_features, latents = agent.encode(batch)
     critic_loss = agent.critic_loss(latents, next_features, batch)
     rng = torch.get_rng_state()
-    _, metrics = objective(latents, batch)
+    repr_loss, metrics = objective(latents, batch)
     parts = {"critic": critic_loss}
-    for name, weights in [("simsr", (objective.simsr_weight, 0.0)), ("nll", (0.0, objective.dynamics_weight))]:
-        if not hasattr(objective, "dynamics_weight"):  # simsr_basic: no NLL
-            break
+    if hasattr(objective, "dynamics"):  # SimSR with dynamics: its SimSR loss and NLL apart
         saved = objective.simsr_weight, objective.dynamics_weight
-        objective.simsr_weight, objective.dynamics_weight = weights
-        torch.set_rng_state(rng)
-        parts[name] = objective(latents, batch)[0]
+        for name, weights in [("simsr", (saved[0], 0.0)), ("nll", (0.0, saved[1]))]:
+            objective.simsr_weight, objective.dynamics_weight = weights
+            torch.set_rng_state(rng)  # the same member and sample noise as repr_loss
+            parts[name] = objective(latents, batch)[0]
         objective.simsr_weight, objective.dynamics_weight = saved
+    else:  # simsr_basic: the representation loss is the SimSR loss
+        parts["simsr"] = repr_loss
     grads = {name: encoder_gradient(loss, params) for name, loss in parts.items()}
     representation = sum(g for name, g in grads.items() if name != "critic")
     out = {f"grad_norm_{name}": float(g.norm()) for name, g in grads.items()}
