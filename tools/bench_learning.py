@@ -110,6 +110,18 @@ def git_info() -> dict:
     }
 
 
+def earlier_parts(previous: dict, git: dict) -> list[dict]:
+    """The commits the earlier invocations of a resumed run ran at (oldest first), one entry
+    per change of commit or tree state, with the last evaluation each had recorded."""
+    parts = list(previous.get("earlier_parts") or [])
+    if previous.get("commit") is None:
+        return parts
+    part = {key: previous.get(key) for key in ("commit", "dirty", "dirty_files")}
+    part["last_eval_frames"] = previous.get("last_eval_frames")
+    same_as_now = all(part[key] == git.get(key) for key in ("commit", "dirty", "dirty_files"))
+    return parts if same_as_now else [*parts, part]
+
+
 def read_curve(path: Path) -> list[dict]:
     if not path.exists():
         return []
@@ -140,6 +152,7 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
            returncode: int | None, started: str | None, restarts: int = 0,
            git: dict | None = None) -> Path:
     objective = cfg.agent.objective.name
+    git = git or git_info()  # at launch when training, else now
     out_dir = Path(args.results_dir) / args.experiment / result_name(objective, args.variant)
     out_dir.mkdir(parents=True, exist_ok=True)
     curve_src = run_dir / "eval.csv"
@@ -168,7 +181,9 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "encoder_update": cfg.agent.get("encoder_update"),
         "batch_size": int(cfg.agent.batch_size),
         "machine": machine_info(cfg.trainer.num_threads),
-        **(git or git_info()),  # at launch when training, else now
+        **git,
+        # a run continued across invocations (--resumed) ran each part at its own commit
+        "earlier_parts": earlier_parts(previous, git) if args.resumed else [],
         "torch": torch.__version__,
         "started": (previous.get("started") if args.resumed else None) or started,
         "recorded": dt.datetime.now().astimezone().isoformat(timespec="seconds"),

@@ -93,7 +93,10 @@ def row(experiment: str, runs: list[dict]) -> dict:
     walls = [m["wall_time_s"] for m in runs if m.get("wall_time_s") and m.get("complete")]
     machine = first["machine"]
     where = machine.get("gpu") or f"{machine['cpu']}, {machine['cores']} cores"
-    commits = sorted({(m.get("commit") or "?")[:8] + ("+dirty" if m.get("dirty") else "") for m in runs})
+    # every part of a run continued across invocations, oldest first
+    parts = [part for m in runs for part in [*(m.get("earlier_parts") or []), m]]
+    commits = list(dict.fromkeys(
+        (part.get("commit") or "?")[:8] + ("+dirty" if part.get("dirty") else "") for part in parts))
     speed = first.get("speed", {})
     return {
         "task": first["task"] + ("" if first.get("obs_type", "pixels") == "pixels" else f" ({first['obs_type']})"),
