@@ -110,6 +110,23 @@ def test_simsr_basic_hand_value():
         obj(Latents(z=_t(Z)), batch)
 
 
+def test_distance_metrics_hand_values():
+    """Off-diagonal pairs of the module docstring's batch: latent distances 1, .4, .2 against
+    targets .6, 2.8, 2.0 (each pair twice). One of three targets exceeds 2 (2.0 does not);
+    deviations from the means .5333 and 1.8 are (7, -2, -5)/15 and (-1.2, 1, .2)."""
+    batch = {"action": torch.zeros(3, 1), "reward": _t(REWARD), "discount": torch.ones(3, 1)}
+    _, metrics = SimSRBasic(2, 1, GAMMA)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), batch)
+    assert metrics["target_unreachable"].item() == pytest.approx(1 / 3, abs=1e-12)
+    expected_correlation = -0.76 / math.sqrt(78 / 225 * 2.48)
+    assert metrics["distance_correlation"].item() == pytest.approx(expected_correlation, abs=1e-9)
+    assert metrics["latent_distance"].item() == pytest.approx(3.2 / 9, abs=1e-12)
+    assert metrics["target_distance"].item() == pytest.approx(10.8 / 9, abs=1e-12)
+    # a batch of one has no pairs: the pair metrics read 0, not NaN (the guard stops on NaN)
+    one = {k: v[:1] for k, v in batch.items()}
+    _, single = SimSRBasic(2, 1, GAMMA)(Latents(z=_t(Z[:1]), z_hat_next=_t(S_NEXT[:1])), one)
+    assert single["target_unreachable"].item() == 0 and single["distance_correlation"].item() == 0
+
+
 class _FixedSample:
     """Stands in for DynamicsEnsemble.sample: returns fixed s' and records its arguments."""
 

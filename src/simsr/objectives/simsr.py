@@ -62,8 +62,26 @@ def simsr_loss(
     return F.huber_loss(prediction, target, reduction="mean", delta=huber_delta)
 
 
+COSINE_DISTANCE_MAX = 2.0
+
+
+@torch.no_grad()
 def _distance_metrics(prediction: Tensor, target: Tensor) -> dict[str, Tensor]:
-    return {"latent_distance": prediction.detach().mean(), "target_distance": target.mean()}
+    """Mean latent and target distances; over the off-diagonal pairs, the share of targets a
+    cosine distance cannot reach (> 2) and the Pearson correlation of latent with target
+    distances (how much of the target's ordering the representation has learnt)."""
+    off_diagonal = ~torch.eye(prediction.shape[0], dtype=torch.bool, device=prediction.device)
+    p, t = prediction.detach()[off_diagonal], target[off_diagonal]
+    pairs = max(t.numel(), 1)  # a batch of one has no pairs: both read 0
+    unreachable = (t > COSINE_DISTANCE_MAX).to(t.dtype).sum() / pairs
+    p, t = p - p.sum() / pairs, t - t.sum() / pairs
+    correlation = (p * t).sum() / (p.norm() * t.norm()).clamp_min(NORMALIZE_EPS)
+    return {
+        "latent_distance": prediction.detach().mean(),
+        "target_distance": target.mean(),
+        "target_unreachable": unreachable,
+        "distance_correlation": correlation,
+    }
 
 
 @register_objective("simsr")
