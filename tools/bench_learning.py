@@ -193,10 +193,12 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "returncode": returncode,
         # times the trainer was stopped from outside and continued from its checkpoint
         "restarts": restarts + ((previous.get("restarts") or 0) if args.resumed else 0),
+        # invocations of this tool that trained the run: 1, plus one per --resumed continuation
+        "invocations": (wall_s is not None) + ((previous.get("invocations") or 1) if args.resumed else 0),
         **summarise(curve, int(cfg.trainer.total_frames)),
     }
     if wall_s is None:  # --record-only: keep what the run itself measured
-        for key in ("wall_time_s", "returncode", "command"):
+        for key in ("wall_time_s", "returncode", "command", "invocations"):
             if previous.get(key) is not None:
                 meta[key] = previous[key]
     meta_path.write_text(json.dumps(meta, indent=2) + "\n")
