@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
@@ -34,3 +35,38 @@ def test_a_resumed_run_keeps_the_commit_of_each_earlier_part():
 def test_a_first_part_has_no_earlier_parts():
     earlier_parts = load_tool("bench_learning").earlier_parts
     assert earlier_parts({}, {"commit": "aaa", "dirty": False, "dirty_files": []}) == []
+
+
+def test_a_run_recorded_in_two_parts_adds_up_and_names_both_commits(tmp_path):
+    """bench_learning.record on a real composed config: a first invocation stopped at 20k
+    frames, then a --resumed one at another commit that finishes; results_table's row."""
+    import argparse
+
+    bench = load_tool("bench_learning")
+    table = load_tool("results_table")
+    cfg = bench.compose("cartpole_swingup", 1, ["trainer.total_frames=30000"])
+    run_dir, results = tmp_path / "run", tmp_path / "results"
+    run_dir.mkdir()
+    eval_csv = run_dir / "eval.csv"
+    header = "frames,return_mean,return_std,episodes\n"
+    args = argparse.Namespace(experiment="cartpole_swingup", seed=1, variant="t", results_dir=str(results),
+                              overrides=["trainer.total_frames=30000"], resumed=False)
+    command = ["python", "-m", "simsr.train", "experiment=cartpole_swingup", "seed=1"]
+    part_a = {"commit": "a" * 40, "dirty": True, "dirty_files": ["README.md"]}
+    part_b = {"commit": "b" * 40, "dirty": False, "dirty_files": []}
+
+    eval_csv.write_text(header + "0,7,0.2,10\n10000,50,1,10\n20000,190,30,10\n")
+    first = json.loads(bench.record(args, cfg, run_dir, command, 100.0, 0, "t0", git=part_a).read_text())
+    assert (first["invocations"], first["earlier_parts"], first["complete"]) == (1, [], False)
+
+    eval_csv.write_text(header + "0,7,0.2,10\n10000,50,1,10\n20000,190,30,10\n30000,220,40,10\n")
+    args.resumed = True
+    path = bench.record(args, cfg, run_dir, command, 50.0, 0, "t1", git=part_b)
+    second = json.loads(path.read_text())
+    assert second["invocations"] == 2 and second["wall_time_s"] == 150.0
+    assert second["started"] == "t0" and second["complete"] and second["commit"] == "b" * 40
+    assert second["earlier_parts"] == [{**part_a, "last_eval_frames": 20000}]
+    assert (results / "cartpole_swingup" / "simsr-t" / "seed1.csv").read_text() == eval_csv.read_text()
+
+    (runs,) = table.load_runs(results).values()
+    assert table.row("cartpole_swingup", runs)["commit"] == "aaaaaaaa+dirty, bbbbbbbb"
