@@ -69,7 +69,7 @@ COSINE_DISTANCE_MAX = 2.0
 def _distance_metrics(prediction: Tensor, target: Tensor) -> dict[str, Tensor]:
     """Mean latent and target distances; over the off-diagonal pairs, the share of targets a
     cosine distance cannot reach (> 2) and the Pearson correlation of latent with target
-    distances (how much of the target's ordering the representation has learnt)."""
+    distances (how closely the representation tracks its target)."""
     off_diagonal = ~torch.eye(prediction.shape[0], dtype=torch.bool, device=prediction.device)
     p, t = prediction.detach()[off_diagonal], target[off_diagonal]
     pairs = max(t.numel(), 1)  # a batch of one has no pairs: both read 0
