@@ -116,10 +116,10 @@ def earlier_parts(previous: dict, git: dict) -> list[dict]:
     parts = list(previous.get("earlier_parts") or [])
     if previous.get("commit") is None:
         return parts
-    part = {key: previous.get(key) for key in ("commit", "dirty", "dirty_files")}
-    part["last_eval_frames"] = previous.get("last_eval_frames")
-    same_as_now = all(part[key] == git.get(key) for key in ("commit", "dirty", "dirty_files"))
-    return parts if same_as_now else [*parts, part]
+    code = {key: previous.get(key) for key in git}
+    if code == git:
+        return parts
+    return [*parts, {**code, "last_eval_frames": previous.get("last_eval_frames")}]
 
 
 def read_curve(path: Path) -> list[dict]:

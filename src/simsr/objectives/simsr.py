@@ -71,13 +71,13 @@ def _distance_metrics(prediction: Tensor, target: Tensor) -> dict[str, Tensor]:
     cosine distance cannot reach (> 2) and the Pearson correlation of latent with target
     distances (how closely the representation tracks its target)."""
     off_diagonal = ~torch.eye(prediction.shape[0], dtype=torch.bool, device=prediction.device)
-    p, t = prediction.detach()[off_diagonal], target[off_diagonal]
+    p, t = prediction[off_diagonal], target[off_diagonal]
     pairs = max(t.numel(), 1)  # a batch of one has no pairs: both read 0
     unreachable = (t > COSINE_DISTANCE_MAX).to(t.dtype).sum() / pairs
     p, t = p - p.sum() / pairs, t - t.sum() / pairs
     correlation = (p * t).sum() / (p.norm() * t.norm()).clamp_min(NORMALIZE_EPS)
     return {
-        "latent_distance": prediction.detach().mean(),
+        "latent_distance": prediction.mean(),
         "target_distance": target.mean(),
         "target_unreachable": unreachable,
         "distance_correlation": correlation,
