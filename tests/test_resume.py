@@ -137,3 +137,23 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path):
     result = run_to_end(tmp_path)
     assert f"resuming from {saved}" in result.stdout
     assert (tmp_path / "checkpoints" / checkpoint.checkpoint_name(3000)).exists()
+
+
+def test_progress_bar_counts_frames_per_second_from_the_resume_point():
+    from types import SimpleNamespace
+
+    from simsr.callbacks.progress import FrameProgressBar
+
+    collector = SimpleNamespace(frames=60_000, total_frames=100_000)
+    bar = FrameProgressBar(collector, evaluator=None)
+    bar.train_progress_bar = bar.init_train_tqdm()
+    try:
+        bar.on_train_epoch_start(trainer=None)
+        tqdm = bar.train_progress_bar
+        assert (tqdm.n, tqdm.total, tqdm.initial) == (60_000, 100_000, 60_000)
+        tqdm.start_t -= 10.0  # ten seconds in, 120 frames later
+        tqdm.n += 120
+        meter = tqdm.format_meter(**tqdm.format_dict)
+        assert "12.00frame/s" in meter, meter
+    finally:
+        bar.train_progress_bar.close()

@@ -13,7 +13,8 @@ class FrameProgressBar(TQDMProgressBar):
 
     def on_train_epoch_start(self, trainer, *_) -> None:
         self.train_progress_bar.reset(total=self.collector.total_frames)
-        self.train_progress_bar.initial = 0
+        # A resumed run starts part-way: counting from there keeps frames/s and the ETA honest.
+        self.train_progress_bar.initial = self.collector.frames
         self.train_progress_bar.n = self.collector.frames
         self.train_progress_bar.set_description("frames")
         self.train_progress_bar.unit = "frame"
