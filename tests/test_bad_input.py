@@ -21,7 +21,8 @@ import pytest
 from omegaconf import OmegaConf, open_dict
 
 from conftest import CONFIG_DIR, REPO, compose
-from simsr.config import check_command_line, validate
+from simsr.cli import check_command_line
+from simsr.config import validate
 from simsr.errors import ConfigError, RenderingError, SimSRError
 
 EXPERIMENTS = sorted(p.stem for p in (REPO / "conf" / "experiment").glob("*.yaml"))

@@ -15,3 +15,8 @@ class RenderingError(SimSRError, RuntimeError):
 
 class CheckpointError(SimSRError, RuntimeError):
     """A checkpoint or replay-buffer directory that is missing, damaged or incompatible."""
+
+
+def one_line(text: str) -> str:
+    """``text`` with every run of whitespace (newlines included) made one space."""
+    return " ".join(str(text).split())

@@ -13,8 +13,9 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf
 
-from simsr.config import cli, one_line, validate
-from simsr.errors import SimSRError
+from simsr.cli import cli
+from simsr.config import validate
+from simsr.errors import SimSRError, one_line
 
 CONFIG_DIR = str(Path(__file__).resolve().parents[2] / "conf")
 
