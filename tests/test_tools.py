@@ -70,3 +70,26 @@ def test_a_run_recorded_in_two_parts_adds_up_and_names_both_commits(tmp_path):
 
     (runs,) = table.load_runs(results).values()
     assert table.row("cartpole_swingup", runs)["commit"] == "aaaaaaaa+dirty, bbbbbbbb"
+
+
+def test_grad_scales_measures_a_real_checkpoint(tmp_path, capsys):
+    import subprocess
+    import sys
+
+    run_dir = tmp_path / "run"
+    train = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", "experiment=smoke",
+             "trainer.progress_bar=false", "trainer.total_frames=2000", "trainer.eval_episodes=1",
+             "trainer.num_threads=1"]
+    result = subprocess.run(train, cwd=TOOLS.parent, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+
+    assert load_tool("grad_scales").main([str(run_dir), "--batches", "2", "--threads", "1"]) == 0
+    measured = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert measured["frames"] == 2000
+    for loss in ("critic", "simsr", "nll", "representation"):
+        assert measured[f"grad_norm_{loss}"] > 0, loss
+    assert -1 <= measured["cosine_critic_representation"] <= 1
+    assert 0 <= measured["target_unreachable"] <= 1
+    # 150 updates with encoder tau 0.05 every 2: the momentum encoder is near, not equal to, the online one
+    assert 0 < measured["momentum_cosine"] < 1
+    assert measured["q_target_gap"] > 0

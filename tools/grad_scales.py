@@ -4,8 +4,9 @@ Loads a run's checkpoint and its replay save, samples batches as training does, 
 batch takes the gradient on the online encoder (conv trunk + projection) of every loss of one
 update separately: the critic loss, the SimSR loss and the dynamics NLL (each with its
 configured weight). Prints their norms, the cosine between the critic's and the
-representation loss's gradients, and the loss and distance scales (mean target vs mean
-latent cosine distance: a target above 2 is out of a cosine distance's reach).
+representation loss's gradients, the loss and distance scales (mean target vs mean
+latent cosine distance: a target above 2 is out of a cosine distance's reach), and how far
+the EMA targets trail the online networks (``momentum_cosine``, ``q_target_gap``).
 
 Under ``agent.encoder_update=summed`` Adam normalises the sum of these gradients, so a loss
 whose gradient is much smaller than another's barely moves the encoder; under ``per_loss``
@@ -76,7 +77,22 @@ def measure(agent: SimSRAgent, batch: dict, seed: int) -> dict:
         torch.nn.functional.cosine_similarity(grads["critic"], representation, dim=0))
     out["critic_loss"] = float(critic_loss.detach())
     out.update({k: float(v) for k, v in metrics.items() if k != "member"})
+    out.update(target_lag(agent, latents, batch))
     return out
+
+
+@torch.no_grad()
+def target_lag(agent: SimSRAgent, latents, batch: dict) -> dict:
+    """How far the EMA targets trail the online networks on the batch's own (obs, action):
+    the cosine between the online and the momentum latent of each obs, and the gap between
+    the online and the target critic's min-Q, beside the mean min-Q for scale."""
+    q = torch.min(*agent.critic(latents.z, batch["action"]))
+    target_q = torch.min(*agent.critic_target(latents.z_hat, batch["action"]))
+    return {
+        "momentum_cosine": float(torch.nn.functional.cosine_similarity(latents.z, latents.z_hat, dim=-1).mean()),
+        "q_mean": float(q.mean()),
+        "q_target_gap": float((q - target_q).abs().mean()),
+    }
 
 
 def main(argv=None) -> int:
