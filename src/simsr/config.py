@@ -5,6 +5,7 @@
 :class:`~simsr.errors.ConfigError` naming the key, the bad value and what is valid.
 ``simsr.cli`` runs it on every job of a command line before Hydra starts.
 """
+
 from __future__ import annotations
 
 import inspect
