@@ -6,6 +6,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 
 from conftest import REPO
 from simsr import checkpoint
+from simsr.callbacks.progress import FrameProgressBar
 from simsr.data import ReplayBuffer
 
 RUN = ["experiment=smoke", "trainer.progress_bar=false", "trainer.total_frames=3000",
@@ -140,10 +142,6 @@ def test_sigterm_saves_and_exits_cleanly(tmp_path):
 
 
 def test_progress_bar_counts_frames_per_second_from_the_resume_point():
-    from types import SimpleNamespace
-
-    from simsr.callbacks.progress import FrameProgressBar
-
     collector = SimpleNamespace(frames=60_000, total_frames=100_000)
     bar = FrameProgressBar(collector, evaluator=None)
     bar.train_progress_bar = bar.init_train_tqdm()

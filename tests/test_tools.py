@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 TOOLS = Path(__file__).resolve().parents[1] / "tools"
@@ -73,9 +75,6 @@ def test_a_run_recorded_in_two_parts_adds_up_and_names_both_commits(tmp_path):
 
 
 def test_grad_scales_measures_a_real_checkpoint(tmp_path, capsys):
-    import subprocess
-    import sys
-
     run_dir = tmp_path / "run"
     train = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", "experiment=smoke",
              "trainer.progress_bar=false", "trainer.total_frames=2000", "trainer.eval_episodes=1",
