@@ -8,6 +8,7 @@ import torch
 from torch.utils.data import DataLoader, IterableDataset
 
 from conftest import compose
+from test_tools import load_tool
 from simsr.agent import SimSRAgent
 
 OBS_SHAPE = (9, 32, 32)
@@ -111,6 +112,45 @@ def test_encoder_step_is_one_adam_step_per_loss_or_one_on_the_sum(encoder_update
         torch.testing.assert_close(p1.detach() - p0, expected, rtol=1e-4, atol=1e-7)
 
 
+def load_into_official_flow(agent, cfg):
+    """tools/bench_update.py's reference: the official code's update written out plainly (each
+    loss re-encodes its inputs after the previous loss's step), holding the agent's weights."""
+    reference = load_tool("bench_update").OfficialStyleUpdate(OBS_SHAPE, ACTION_DIM, cfg.agent)
+    pairs = [("trunk", "trunk"), ("projection", "projection"), ("critic", "critic"), ("actor", "actor"),
+             ("target_trunk", "momentum_trunk"), ("target_projection", "momentum_projection"),
+             ("critic_target", "critic_target"), ("objective", "objective")]
+    for ref_name, agent_name in pairs:
+        getattr(reference, ref_name).load_state_dict(getattr(agent, agent_name).state_dict())
+    with torch.no_grad():
+        reference.log_alpha.copy_(agent.log_alpha)
+    return reference, pairs
+
+
+@pytest.mark.parametrize("encoder_update", ["sequential", "per_loss"])
+def test_sequential_update_is_the_official_flow(encoder_update):
+    """sequential matches the official flow to float rounding over 3 updates (Adam's first step
+    is sign-like; the later ones expose where each gradient was taken); per_loss, which takes
+    both encoder gradients at the same parameters, must not."""
+    agent, cfg = make_agent([f"agent.encoder_update={encoder_update}", "agent.optim.fused=false"])
+    reference, pairs = load_into_official_flow(agent, cfg)
+    batch, updates = random_batch(), 3
+    fit_updates(agent, updates, batch, callbacks=[ReseedEachUpdate(7)])
+    for _ in range(updates):
+        torch.manual_seed(7)
+        reference.update(batch)
+
+    worst = 0.0
+    for ref_name, agent_name in pairs:
+        ours, theirs = getattr(agent, agent_name).state_dict(), getattr(reference, ref_name).state_dict()
+        for key in ours:
+            worst = max(worst, (ours[key] - theirs[key]).abs().max().item())
+    worst = max(worst, (agent.log_alpha - reference.log_alpha).abs().item())
+    if encoder_update == "sequential":
+        assert worst < 1e-5, worst  # float32 rounding, parameters ~0.1, steps ~1e-3
+    else:
+        assert worst > 1e-4, worst
+
+
 def test_targets_move_only_by_ema():
     agent, cfg = make_agent()
     before = snapshot(agent)
@@ -152,7 +192,7 @@ def test_actor_loss_never_changes_conv_weights():
             assert torch.equal(before[key], after[key]), key
 
     features, _, latents = agent.encode(random_batch())
-    actor_loss, alpha_loss, _ = agent.actor_loss(features.detach(), latents)
+    actor_loss, alpha_loss, _ = agent.actor_loss(features, latents.z)
     agent.zero_grad(set_to_none=True)
     (actor_loss + alpha_loss).backward()
     assert all(p.grad is None for p in agent.trunk.parameters())

@@ -111,7 +111,7 @@ RANGE_CASES = [
     ("agent.optim.alpha_betas", [1.0, 0.999], ["two numbers in [0, 1)", "got [1.0, 0.999]"]),
     ("agent.optim.fused", "x", ["true or false", "got 'x'"]),
     ("agent.precision", "fp16", ["fp32, bf16", "'fp16'"]),
-    ("agent.encoder_update", "joint", ["per_loss, summed", "'joint'"]),
+    ("agent.encoder_update", "joint", ["per_loss, summed, sequential", "'joint'"]),
     ("agent.channels_last", 1, ["true or false", "got 1"]),
     ("agent.compile", "no", ["true or false", "got 'no'"]),
     ("agent.objective.name", "dbc", ["simsr, simsr_basic", "'dbc'", "agent/objective=NAME"]),

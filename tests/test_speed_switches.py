@@ -71,7 +71,7 @@ def test_bf16_autocasts_only_the_conv_trunk():
     assert prediction.dtype == target.dtype == torch.float32
     critic_loss = agent.critic_loss(latents, next_features, batch)
     repr_loss, metrics = agent.objective(latents, batch)
-    actor_loss, alpha_loss, actor_metrics = agent.actor_loss(features.detach(), latents)
+    actor_loss, alpha_loss, actor_metrics = agent.actor_loss(features, latents.z)
     _, log_prob, _ = agent.actor(features.detach(), sample=True)
     for value in [critic_loss, repr_loss, actor_loss, alpha_loss, log_prob,
                   *metrics.values(), *actor_metrics.values()]:

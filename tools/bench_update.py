@@ -29,8 +29,8 @@ ratios (robust to the load of a shared machine drifting during the run).
 
 A variant is ``default`` (the composed config, after ``--precision/--channels-last/--compile``
 and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``cl`` (channels_last),
-``compile``, ``summed`` (``agent.encoder_update=summed``); what it does not name is off (and
-``per_loss``). The last line printed is one JSON object.
+``compile``, ``summed`` or ``sequential`` (``agent.encoder_update``); what it does not name is
+off (and ``per_loss``). The last line printed is one JSON object.
 """
 
 from __future__ import annotations
@@ -78,12 +78,13 @@ def switches_of(variant: str, defaults: dict) -> dict:
     if variant == "default":
         return dict(defaults)
     tokens = set(variant.split("+"))
-    unknown = tokens - {"fp32", "bf16", "cl", "compile", "summed"}
-    if unknown or ("fp32" in tokens and "bf16" in tokens):
+    unknown = tokens - {"fp32", "bf16", "cl", "compile", "summed", "sequential"}
+    if unknown or {"fp32", "bf16"} <= tokens or {"summed", "sequential"} <= tokens:
         sys.exit(f"bench_update: bad variant {variant!r}; use default or e.g. bf16+cl+compile")
+    encoder_update = next((t for t in ("summed", "sequential") if t in tokens), "per_loss")
     return {"precision": "bf16" if "bf16" in tokens else "fp32",
             "channels_last": "cl" in tokens, "compile": "compile" in tokens,
-            "encoder_update": "summed" if "summed" in tokens else "per_loss"}
+            "encoder_update": encoder_update}
 
 
 def switch_overrides(sw: dict) -> list[str]:

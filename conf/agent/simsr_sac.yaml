@@ -23,7 +23,10 @@ critic:
   target_update_every: 2
 
 # How the value loss and the representation loss (SimSR + NLL) train the shared encoder:
-# per_loss: each takes its own Adam step on it (Algorithm 1's separate lines; official code);
+# per_loss: each takes its own Adam step on it (Algorithm 1's separate lines; official code),
+#   both gradients taken from one encoder pass;
+# sequential: the official code's flow: the critic steps, then the batch is re-encoded for the
+#   representation step, then again for the actor (2-3 more conv forward passes per update);
 # summed: one backward of their sum, one Adam step (one conv backward pass fewer per update).
 encoder_update: per_loss
 

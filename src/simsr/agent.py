@@ -90,9 +90,9 @@ class SimSRAgent(L.LightningModule):
                                     fused=bool(o.fused))
 
         encoder = [*self.trunk.parameters(), *self.projection.parameters()]
-        # per_loss: the critic's optimiser holds the encoder too (official code), so that the
-        # value loss and the representation loss each take their own Adam step on it
-        critic = [*self.critic.parameters(), *(encoder if self.cfg.encoder_update == "per_loss" else [])]
+        # per_loss and sequential: the critic's optimiser holds the encoder too (official code),
+        # so that the value loss and the representation loss each take their own Adam step on it
+        critic = [*self.critic.parameters(), *(encoder if self.cfg.encoder_update != "summed" else [])]
         groups = [
             adam(critic, o.critic_lr),
             adam(encoder, o.encoder_lr),
@@ -126,11 +126,15 @@ class SimSRAgent(L.LightningModule):
         batch = self.sample_batch(dataloader_iter)  # B_i ~ D
         features, next_features, latents = self.encode(batch)
         critic_loss = self.critic_loss(latents, next_features, batch)  # train value function (SAC)
+        if self.cfg.encoder_update == "sequential":  # official flow: step now, re-encode for the next loss
+            self.step([critic_opt], critic_loss)
+            features, next_features, latents = self.encode(batch, momentum=latents)
         repr_loss, metrics = self.objective(latents, batch)  # train encoder + dynamics (Eqs. batchwise_mse_loss, dynamics_loss)
         self.step_value_and_encoder(critic_loss, repr_loss, critic_opt, [encoder_opt, *objective_opt])
 
         if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
-            actor_loss, alpha_loss, actor_metrics = self.actor_loss(features.detach(), latents)
+            actor_features, actor_z = self.actor_inputs(batch, features, latents)
+            actor_loss, alpha_loss, actor_metrics = self.actor_loss(actor_features, actor_z)
             self.step([actor_opt, alpha_opt], actor_loss + alpha_loss)
             self.last_actor_metrics = actor_metrics
 
@@ -145,24 +149,41 @@ class SimSRAgent(L.LightningModule):
         batch, _, _ = next(dataloader_iter)
         return {k: v.to(self.device, non_blocking=True) for k, v in batch.items()}
 
-    def encode(self, batch):
+    def encode(self, batch, momentum: Latents | None = None):
         """Every encoder pass of one update, each run once on the batch it is needed for.
 
         Returns the online trunk features of obs (with grad) and next_obs (no grad), and the
-        latents of both encoders (`Latents`).
+        latents of both encoders (`Latents`). ``momentum``: latents whose momentum-encoder
+        fields are reused (the momentum encoder does not move within an update).
         """
         obs, next_obs = self._as_input(batch["obs"]), self._as_input(batch["next_obs"])
         with self.autocast():
             features = self.trunk(obs)
             with torch.no_grad():
                 next_features = self.trunk(next_obs)
-                momentum_features = self.momentum_trunk(torch.cat([obs, next_obs]))
+                if momentum is None:
+                    momentum_features = self.momentum_trunk(torch.cat([obs, next_obs]))
         features, next_features = features.float(), next_features.float()
         z = self.projection(features)
         with torch.no_grad():
             z_next = self.projection(next_features)
-            z_hat, z_hat_next = self.momentum_projection(momentum_features.float()).chunk(2)
+            if momentum is None:
+                z_hat, z_hat_next = self.momentum_projection(momentum_features.float()).chunk(2)
+            else:
+                z_hat, z_hat_next = momentum.z_hat, momentum.z_hat_next
         return features, next_features, Latents(z, z_next, z_hat, z_hat_next)
+
+    def actor_inputs(self, batch, features: torch.Tensor, latents: Latents):
+        """The actor's trunk features and the critic's latent of obs (`actor_loss` detaches
+        both). per_loss and summed: this update's encoding. sequential: obs re-encoded, without
+        gradient, by the encoder the critic and representation steps just moved (official code)."""
+        if self.cfg.encoder_update != "sequential":
+            return features, latents.z
+        with torch.no_grad():
+            with self.autocast():
+                features = self.trunk(self._as_input(batch["obs"]))
+            features = features.float()
+            return features, self.projection(features)
 
     def critic_loss(self, latents: Latents, next_features: torch.Tensor, batch) -> torch.Tensor:
         """Soft Bellman residual of both Q heads against the target critic (SAC)."""
@@ -174,10 +195,11 @@ class SimSRAgent(L.LightningModule):
         q1, q2 = self.critic(latents.z, batch["action"])
         return F.mse_loss(q1, target_q) + F.mse_loss(q2, target_q)
 
-    def actor_loss(self, features: torch.Tensor, latents: Latents):
-        """SAC policy loss on detached features, and the temperature loss towards -|A| entropy."""
-        action, log_prob, _ = self.actor(features, sample=True)
-        q1, q2 = self.critic(latents.z.detach(), action)
+    def actor_loss(self, features: torch.Tensor, z: torch.Tensor):
+        """SAC policy loss on detached features (the actor's input) and latent z (the critic's),
+        and the temperature loss towards -|A| entropy."""
+        action, log_prob, _ = self.actor(features.detach(), sample=True)
+        q1, q2 = self.critic(z.detach(), action)
         actor_loss = (self.alpha.detach() * log_prob - torch.min(q1, q2)).mean()
         alpha_loss = (self.alpha * (-log_prob - self.target_entropy).detach()).mean()
         metrics = {
@@ -199,9 +221,12 @@ class SimSRAgent(L.LightningModule):
         steps the encoder's and the dynamics' Adams, each on its own loss's gradient, so Adam
         normalises each loss's pull on the encoder on its own. ``summed``: one backward of the sum
         and one Adam step per group: one conv backward pass fewer, but the larger gradient then
-        dominates the encoder's step."""
+        dominates the encoder's step. ``sequential`` (the official flow): the critic has already
+        stepped and the batch was re-encoded, so only the representation loss steps here."""
         if self.cfg.encoder_update == "summed":
             self.step([critic_opt, *repr_opts], critic_loss + repr_loss)
+        elif self.cfg.encoder_update == "sequential":
+            self.step(repr_opts, repr_loss)
         else:
             self.step_each([(critic_loss, [critic_opt]), (repr_loss, repr_opts)])
 

@@ -20,7 +20,7 @@ from simsr.errors import ConfigError
 
 # Choices the code below conf/ accepts (agent.py, envs/, Lightning).
 PRECISIONS = ("fp32", "bf16")  # agent.autocast
-ENCODER_UPDATES = ("per_loss", "summed")  # agent.encoder_update
+ENCODER_UPDATES = ("per_loss", "summed", "sequential")  # agent.encoder_update
 ACCELERATORS = ("cpu", "gpu", "cuda", "mps", "auto")  # Lightning names for one device
 MAX_SEED = 2**32 - 1  # dm_control task RNG (numpy RandomState)
 _ABSENT = object()
