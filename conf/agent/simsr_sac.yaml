@@ -43,8 +43,8 @@ optim:
 
 # Speed switches: how fast an update runs, not what it computes (tools/bench_update.py; README
 # "Performance"). Measured on the 2-core AMD EPYC (Zen 4, AVX512-BF16, no AMX) CI machine at the
-# paper's settings. Each stays off until the pixel learning benchmark shows no loss of return
-# against fp32 on the same seed (not yet: README "Results"); turn them on at your own judgement.
+# paper's settings. Off: on the pixel learning benchmark (cartpole_swingup, seed 1) bf16 +
+# channels_last reached 285 at 100k frames, fp32 486 (README "Results"); use at your judgement.
 precision: fp32        # fp32 | bf16: autocast of the conv trunks only; projections, L2 norm, cosines,
                        # losses and log-probs stay fp32. bf16: ~1.5x faster per update here.
 channels_last: false   # NHWC conv trunks (oneDNN's native layout): a further ~1.15x with bf16
