@@ -117,7 +117,8 @@ class SimSRAgent(L.LightningModule):
         latest transition was added (as in Algorithm 1) and a resumed run samples exactly what
         the uninterrupted one would. The critic loss and the SimSR + dynamics NLL loss
         are computed from one encoder pass, and each takes its own Adam step on the encoder;
-        the official code computes them one after another, re-encoding in between.
+        the official code computes them one after another, re-encoding in between
+        (``encoder_update: sequential``).
         See docs/objectives.md.
         """
         critic_opt, encoder_opt, actor_opt, alpha_opt, objective_opt = self._optimizers_by_role()
