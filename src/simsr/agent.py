@@ -162,17 +162,27 @@ class SimSRAgent(L.LightningModule):
             features = self.trunk(obs)
             with torch.no_grad():
                 next_features = self.trunk(next_obs)
-                if momentum is None:
-                    momentum_features = self.momentum_trunk(torch.cat([obs, next_obs]))
         features, next_features = features.float(), next_features.float()
         z = self.projection(features)
         with torch.no_grad():
             z_next = self.projection(next_features)
-            if momentum is None:
-                z_hat, z_hat_next = self.momentum_projection(momentum_features.float()).chunk(2)
-            else:
-                z_hat, z_hat_next = momentum.z_hat, momentum.z_hat_next
+        if momentum is None:
+            z_hat, z_hat_next = self.momentum_latents(obs, next_obs)
+        else:
+            z_hat, z_hat_next = momentum.z_hat, momentum.z_hat_next
         return features, next_features, Latents(z, z_next, z_hat, z_hat_next)
+
+    @torch.no_grad()
+    def momentum_latents(self, obs: torch.Tensor, next_obs: torch.Tensor):
+        """The momentum encoder's latents of obs and next_obs, in one pass over both."""
+        with self.autocast():
+            momentum_features = self.momentum_trunk(torch.cat([obs, next_obs]))
+        return self.momentum_projection(momentum_features.float()).chunk(2)
+
+    def trunk_features(self, obs: torch.Tensor) -> torch.Tensor:
+        """The online trunk's features of a batch of observations, in fp32."""
+        with self.autocast():
+            return self.trunk(self._as_input(obs)).float()
 
     def actor_inputs(self, batch, features: torch.Tensor, latents: Latents):
         """The actor's trunk features and the critic's latent of obs (`actor_loss` detaches
@@ -181,9 +191,7 @@ class SimSRAgent(L.LightningModule):
         if self.cfg.encoder_update != "sequential":
             return features, latents.z
         with torch.no_grad():
-            with self.autocast():
-                features = self.trunk(self._as_input(batch["obs"]))
-            features = features.float()
+            features = self.trunk_features(batch["obs"])
             return features, self.projection(features)
 
     def critic_loss(self, latents: Latents, next_features: torch.Tensor, batch) -> torch.Tensor:
@@ -263,10 +271,8 @@ class SimSRAgent(L.LightningModule):
     @torch.no_grad()
     def act(self, obs: np.ndarray, sample: bool) -> np.ndarray:
         """One action for one observation: sampled while collecting, tanh(mean) in evaluation."""
-        obs_t = self._as_input(torch.as_tensor(obs, device=self.device).unsqueeze(0))
-        with self.autocast():
-            features = self.trunk(obs_t)
-        action, _, mean_action = self.actor(features.float(), sample=sample)
+        features = self.trunk_features(torch.as_tensor(obs, device=self.device).unsqueeze(0))
+        action, _, mean_action = self.actor(features, sample=sample)
         chosen = action if sample else mean_action
         return chosen[0].float().cpu().numpy()
 
