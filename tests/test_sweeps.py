@@ -20,6 +20,7 @@ from __future__ import annotations
 import csv
 import functools
 import itertools
+import json
 import os
 import signal
 import subprocess
@@ -266,6 +267,7 @@ def test_joblib_sweep_writes_stable_directories_and_a_rerun_continues(tmp_path):
             f"hydra.sweep.dir={root}"]
     first = _train(argv, tmp_path)
     assert first.returncode == 0, first.stderr[-3000:]
+    assert first.stdout.splitlines()[-1] == "simsr: sweep: 2 of 2 jobs finished"
     runs = {s: root / "smoke_states" / "simsr" / f"seed{s}" for s in (1, 2)}
     for run in runs.values():
         assert [p.name for p in sorted((run / "checkpoints").glob("ckpt-*.pt"))] == [
@@ -289,6 +291,29 @@ def test_joblib_sweep_writes_stable_directories_and_a_rerun_continues(tmp_path):
     assert (runs[2] / "checkpoints" / "ckpt-000002000.pt").is_file()
     assert _eval_frames(runs[2]) == [0, 1000, 2000]
     assert sorted(p.name for p in (root / "smoke_states" / "simsr").iterdir()) == ["seed1", "seed2"]
+
+
+def test_a_sweep_goes_on_past_a_failed_job_and_its_summary_names_it(tmp_path):
+    """A job that fails while training (here: its replay save was damaged after its checkpoint,
+    which only loading the buffer finds) does not stop the sweep's other jobs; the sweep ends
+    with one line per unfinished job: what happened, where a re-run continues, its log."""
+    argv = ["-m", "+sweep=smoke", "hydra.sweep.dir=runs"]
+    first = _train(argv, tmp_path)
+    assert first.returncode == 0, first.stderr[-3000:]
+    seed2 = Path("runs/smoke_states/simsr/seed2")
+    (tmp_path / seed2 / "checkpoints" / "ckpt-000002000.pt").unlink()
+    (tmp_path / seed2 / "checkpoints" / "replay" / "reward-00000-g00000001.npy").write_bytes(b"junk")
+    (tmp_path / "runs/smoke_states/simsr/seed1/status.json").unlink()  # seed 1 runs again: its own record
+
+    second = _train([*argv, "seed=2,1"], tmp_path)  # the failing job first: the next one still runs
+    assert second.returncode == 1
+    summary = second.stderr[second.stderr.index("simsr: sweep:"):].splitlines()
+    assert summary[0] == "simsr: sweep: 1 of 2 jobs finished:"
+    assert len(summary) == 2
+    assert summary[1].startswith(f"  experiment=smoke seed=2: {seed2}: failed: replay chunk ")
+    assert summary[1].endswith(f"; a re-run continues from frame 1000; log: {seed2 / 'train.log'}")
+    assert json.loads((tmp_path / "runs/smoke_states/simsr/seed1/status.json").read_text())["state"] == "complete"
+    assert json.loads((tmp_path / seed2 / "status.json").read_text())["state"] == "failed"
 
 
 def test_bad_value_in_the_second_job_is_refused_before_any_directory(tmp_path):

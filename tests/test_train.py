@@ -81,3 +81,29 @@ def test_smoke_run_writes_an_eval_video_per_evaluation(smoke_run):
     frames = imageio.mimread(videos[-1], memtest=False)
     assert len(frames) == 1000 // SMOKE_ACTION_REPEAT  # one cartpole episode
     assert frames[0].shape == (32, 32, 3)
+
+
+def test_smoke_run_records_its_provenance(smoke_run):
+    import json
+    import re
+
+    (launch,) = json.loads((smoke_run / "provenance.json").read_text())["launches"]
+    assert launch["command"].startswith("python -m simsr.train ")
+    assert "experiment=smoke" in launch["command"].split()
+    assert f"hydra.run.dir={smoke_run}" in launch["command"].split()  # the job's own overrides
+    assert re.fullmatch(r"[0-9a-f]{40}", launch["git"]["commit"])
+    assert isinstance(launch["git"]["dirty"], bool)
+    assert set(launch["packages"]) >= {"torch", "mujoco", "dm-control", "lightning", "hydra-core"}
+    assert all(launch["packages"][name] for name in ("torch", "mujoco", "dm-control", "lightning", "hydra-core"))
+    assert launch["mujoco_gl"] == os.environ.get("MUJOCO_GL", "egl")
+    assert launch["gl"]["renderer"] and launch["gl"]["version"]  # e.g. llvmpipe (LLVM ...)
+    assert launch["machine"]["cpu"] and launch["machine"]["cores"] >= 1
+    assert "gpu" in launch["machine"] and launch["start_frames"] == 0
+
+
+def test_smoke_run_ends_with_its_status(smoke_run):
+    import json
+
+    record = json.loads((smoke_run / "status.json").read_text())
+    assert (record["state"], record["frames"], record["total_frames"]) == ("complete", SMOKE_FRAMES, SMOKE_FRAMES)
+    assert record["logs"] and record["logs"][0].endswith("train.log")

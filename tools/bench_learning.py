@@ -257,8 +257,11 @@ def main(argv=None) -> int:
     name = result_name(cfg.agent.objective.name, args.variant)
     run_dir = (Path(args.run_dir).resolve() if args.run_dir
                else RUNS_DIR / args.experiment / name / f"seed{args.seed}")
+    # A variant names itself in run_name, so that `python -m simsr.report` tells it apart
+    # from the method as configured (run_name does not steer learning: a resume may change it).
+    variant_name = [f"run_name=${{experiment_name}}/{name}/seed${{seed}}"] if args.variant else []
     user_command = ["python", "-m", "simsr.train", f"experiment={args.experiment}", f"seed={args.seed}",
-                    *args.overrides]
+                    *variant_name, *args.overrides]
     # The trainer runs in the repository root: the run directory relative to it is the same
     # directory, and the command (recorded as is) names no path of this machine.
     command = [*user_command, f"hydra.run.dir={repo_path(run_dir)}"]

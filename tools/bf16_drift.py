@@ -39,6 +39,7 @@ from simsr import checkpoint
 from simsr.agent import SimSRAgent
 from simsr.config import compose
 from simsr.data import ReplayBuffer
+from simsr.errors import SimSRError
 from simsr.train import build_env
 
 FAST = ["agent.precision=bf16", "agent.channels_last=true"]
@@ -56,22 +57,18 @@ def agents_and_batches(args):
         slow = SimSRAgent(obs_shape, action_dim, cfg.agent)
         buffer = random_episodes(env, args.fresh_frames, args.seed)
         env.close()
+        fast_cfg = compose([*overrides, *FAST])
     else:
-        path = args.target if args.target.is_file() else checkpoint.find_resume_checkpoint(None, args.target)
-        if path is None:
-            sys.exit(f"bf16_drift: no checkpoint at {args.target}")
-        payload = checkpoint.read(path)
-        saved = payload["config"]
-        overrides = [f"env.domain={saved['env']['domain']}", f"env.task={saved['env']['task']}",
-                     f"env.action_repeat={saved['env']['action_repeat']}", f"seed={saved['seed']}"]
-        cfg = compose([*overrides, *SLOW])
+        try:
+            path, payload, _, slow = checkpoint.load_agent(args.target, SLOW)
+            fast_cfg = checkpoint.saved_config(payload["config"], [*checkpoint.LOAD_SETTINGS, *FAST])
+            buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
+                                                 payload["replay_manifest"], seed=args.seed)
+        except SimSRError as exc:
+            sys.exit(f"bf16_drift: {exc}")
         obs_shape, action_dim = tuple(payload["obs_shape"]), int(payload["action_dim"])
-        slow = SimSRAgent(obs_shape, action_dim, cfg.agent)
-        slow.load_state_dict(payload["agent"])
-        buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
-                                             payload["replay_manifest"], seed=args.seed)
         print(f"bf16_drift: {path} at frame {payload['frames']}", flush=True)
-    fast = SimSRAgent(obs_shape, action_dim, compose([*overrides, *FAST]).agent)
+    fast = SimSRAgent(obs_shape, action_dim, fast_cfg.agent)
     fast.load_state_dict(slow.state_dict())
     batches = [{k: torch.as_tensor(v) for k, v in buffer.sample(args.batch_size).items()}
                for _ in range(args.batches)]

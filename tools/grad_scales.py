@@ -29,28 +29,13 @@ from pathlib import Path
 
 import torch
 import torch.nn.functional as F
-from omegaconf import OmegaConf
 
 import simsr  # noqa: F401  (MUJOCO_GL default)
 from simsr import checkpoint
 from simsr.agent import SimSRAgent
-from simsr.config import compose
 from simsr.data import ReplayBuffer
+from simsr.errors import SimSRError
 from simsr.objectives import Latents
-
-
-def checkpoint_path(target: Path) -> Path:
-    if target.is_file():
-        return target
-    found = checkpoint.list_checkpoints(target / "checkpoints") if target.is_dir() else []
-    if not found:
-        sys.exit(f"grad_scales: no checkpoint at {target} (give a ckpt-*.pt or a run directory)")
-    return found[-1]
-
-
-def saved_config(saved: dict):
-    """A checkpoint's (plain, resolved) config over the schema, typed again as when composed."""
-    return OmegaConf.merge(compose([f"agent/objective={saved['agent']['objective']['name']}"]), saved)
 
 
 def encoder_gradient(loss: torch.Tensor, params: list[torch.Tensor]) -> torch.Tensor:
@@ -130,13 +115,12 @@ def main(argv=None) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
 
-    path = checkpoint_path(args.target)
-    payload = checkpoint.read(path)
-    cfg = saved_config(payload["config"])
-    agent = SimSRAgent(tuple(payload["obs_shape"]), int(payload["action_dim"]), cfg.agent)
-    agent.load_state_dict(payload["agent"])
-    buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
-                                         payload["replay_manifest"], seed=args.seed)
+    try:
+        path, payload, cfg, agent = checkpoint.load_agent(args.target)
+        buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
+                                             payload["replay_manifest"], seed=args.seed)
+    except SimSRError as exc:
+        sys.exit(f"grad_scales: {exc}")
     rows = []
     for i in range(args.batches):
         batch = {k: torch.from_numpy(v) for k, v in buffer.sample(int(cfg.agent.batch_size)).items()}

@@ -27,14 +27,19 @@ import random
 import re
 import zipfile
 import zlib
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from simsr.data.storage import fsync_directory
-from simsr.errors import CheckpointError
+from simsr.errors import CheckpointError, ConfigError, one_line
+
+if TYPE_CHECKING:
+    from simsr.agent import SimSRAgent
+    from simsr.config import Config
 
 FORMAT_VERSION = 1
 CHECKPOINT_DIR = "checkpoints"
@@ -246,6 +251,7 @@ RESUMABLE_CHANGES = (
     "trainer.accelerator", "trainer.devices", "trainer.eval_video",
     "trainer.checkpoint_every_frames", "trainer.keep_checkpoints", "trainer.log_every_updates",
     "agent.encoder_init",  # read only when a run starts; a resume keeps its trained encoder
+    "run_name",  # names the run (its default directory, its label in simsr.report)
 )
 
 
@@ -346,3 +352,53 @@ def read_encoder(given: str, obs_shape, agent_state: dict) -> tuple[Path, dict]:
         raise CheckpointError(f"agent.encoder_init={given}: {path}'s encoder does not fit this "
                               f"run's: {shown}")
     return path, state
+
+
+# --------------------------------------------------------------------------- loading an agent
+
+# Where and how fast a loaded agent runs, not what it computes: an agent trained on a GPU, or
+# compiled, loads on this machine's CPU, eagerly.
+LOAD_SETTINGS = ("trainer.accelerator=cpu", "agent.compile=false")
+
+
+def saved_config(plain: dict, overrides: Sequence[str] = ()) -> Config:
+    """A checkpoint's plain, resolved config typed again (``simsr.config.check``): merged over
+    the composed defaults of its objective, where a key it predates (``ADDED_KEYS``) takes the
+    value that behaves as it did, not today's default; then ``overrides`` (``key=value``)."""
+    from omegaconf import OmegaConf  # noqa: PLC0415
+
+    from simsr.config import check, compose, omegaconf_error_line  # noqa: PLC0415
+
+    cfg = compose([f"agent/objective={plain['agent']['objective']['name']}"])
+    present = _flatten(plain)
+    try:
+        for key, value in ADDED_KEYS.items():
+            if key not in present:
+                OmegaConf.update(cfg, key, value)
+        cfg = OmegaConf.merge(cfg, plain, OmegaConf.from_dotlist(list(overrides)))
+    except Exception as exc:  # noqa: BLE001 (a key this code no longer has, a wrong type)
+        raise ConfigError(omegaconf_error_line(exc)) from None
+    return check(cfg)
+
+
+def load_agent(given: str | Path, overrides: Sequence[str] = ()
+               ) -> tuple[Path, dict[str, Any], Config, SimSRAgent]:
+    """The agent of a checkpoint file, or of a run directory's newest checkpoint, on the CPU:
+    -> (its path, its payload (``read``), its typed config (``saved_config``, with
+    ``LOAD_SETTINGS`` and ``overrides``), the agent with its weights). Every failure is one
+    CheckpointError line."""
+    from simsr.agent import SimSRAgent  # noqa: PLC0415
+
+    path = find_checkpoint(str(given), "checkpoint")
+    payload = read(path)
+    try:
+        typed = saved_config(payload["config"], [*LOAD_SETTINGS, *overrides])
+    except (ConfigError, KeyError, TypeError) as exc:
+        raise CheckpointError(f"{path}: its config does not fit this code's: {one_line(exc)}") from None
+    agent = SimSRAgent(tuple(payload["obs_shape"]), int(payload["action_dim"]), typed.agent)
+    try:
+        agent.load_state_dict(payload["agent"])
+    except RuntimeError as exc:  # missing, unexpected or misshapen tensors
+        raise CheckpointError(f"{path}: its agent state does not fit its config's agent: "
+                              f"{one_line(exc)[:300]}") from None
+    return path, payload, typed, agent

@@ -31,16 +31,34 @@ _WITH_VALUE = {"-cn", "--config-name", "-p", "--package"}
 
 
 def run(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
-    """Preflight the command line, then hand it to ``main`` (a ``@hydra.main`` function)."""
+    """Preflight the command line, then hand it to ``main`` (a ``@hydra.main`` function);
+    a sweep ends with a summary of its jobs (exit status 1 unless every one finished)."""
     try:
-        preflight_command_line(sys.argv[1:] if argv is None else argv)
+        jobs = preflight_command_line(sys.argv[1:] if argv is None else argv)
     except SimSRError as err:
         print(f"simsr: error: {one_line(err)}", file=sys.stderr)
         sys.exit(2)
-    main()
+    if jobs is None or not jobs.multirun:
+        main()
+        return
+    try:
+        main()
+    finally:
+        from simsr import status  # noqa: PLC0415
+
+        lines, all_finished = status.summary(jobs)
+        print("\n".join(lines), file=sys.stderr if not all_finished else sys.stdout, flush=True)
+    if not all_finished:
+        sys.exit(1)
 
 
-def preflight_command_line(argv: Sequence[str]) -> None:
+class Jobs(list):
+    """The ``(sweep values, run directory)`` of each job a command line runs."""
+
+    multirun = False
+
+
+def preflight_command_line(argv: Sequence[str]) -> Jobs | None:
     args = list(argv)
     flags = [a.split("=", 1)[0] for a in args if a.startswith("-")]
     unknown = [f for f in flags if f not in _NO_JOB | _MULTIRUN | _WITH_VALUE]
@@ -50,7 +68,7 @@ def preflight_command_line(argv: Sequence[str]) -> None:
         if flag in ("-cd", "--config-dir") and not Path(value).is_dir():
             raise ConfigError(f"{flag} {value}: not found (no such directory)")
     if any(f in _NO_JOB for f in flags):
-        return
+        return None
     if any(f in ("-cn", "--config-name") for f in flags):
         raise ConfigError("--config-name is not supported by simsr.train: its config is "
                           "conf/config.yaml; choose an experiment with experiment=NAME")
@@ -68,6 +86,9 @@ def preflight_command_line(argv: Sequence[str]) -> None:
                               f"{run_dir}; sweep over a key that names the run (seed, experiment, "
                               f"agent/objective) or set run_name for the variant")
         seen[run_dir] = job
+    jobs = Jobs((job, run_dir) for run_dir, job in seen.items())
+    jobs.multirun = multirun
+    return jobs
 
 
 def job_configs(overrides: list[str], multirun: bool) -> Iterator[tuple[str, DictConfig]]:

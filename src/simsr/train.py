@@ -16,7 +16,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 
 import simsr.objectives  # noqa: F401  (stores the objectives' schemas before Hydra composes)
-from simsr import cli
+from simsr import cli, provenance, status
 from simsr.config import CONFIG_DIR, check
 from simsr.errors import CheckpointError, SimSRError, one_line
 
@@ -58,9 +58,22 @@ def buffer_bytes(capacity: int, env) -> int:
     return nbytes_for(capacity, env.frame_shape, env.action_dim, env.obs_dtype)
 
 
-def train(cfg: DictConfig, run_dir: Path):
+def train(cfg: DictConfig, run_dir: Path, overrides: list[str] | None = None,
+          logs: list[str] | None = None):
     """Build env -> collector -> buffer -> dataset -> agent and fit; continue from the run
-    directory's newest checkpoint (or `resume=PATH`) if there is one. Returns the Trainer."""
+    directory's newest checkpoint (or `resume=PATH`) if there is one. Returns the Trainer.
+    ``overrides``: the job's command line (provenance.json); ``logs``: its log files (status.json)."""
+    logs = [*(logs or []), *((provenance.cluster_job() or {}).get("logs") or [])]
+    try:
+        return _train(cfg, Path(run_dir), overrides or [], logs)
+    except BaseException as exc:
+        if Path(run_dir).is_dir():
+            status.write(run_dir, "failed", None, None, logs=logs,
+                         error=one_line(exc) or type(exc).__name__)
+        raise
+
+
+def _train(cfg: DictConfig, run_dir: Path, overrides: list[str], logs: list[str]):
     # Imported here, not at the top: a mistyped command line is refused in a second,
     # without loading torch and Lightning first.
     import lightning as L
@@ -93,6 +106,10 @@ def train(cfg: DictConfig, run_dir: Path):
     from simsr.envs.backgrounds import write_record
 
     write_record(run_dir, train_env, eval_env)  # <run>/backgrounds.json when there are videos
+    start_frames = int(payload["frames"]) if payload else 0
+    multirun = any(o.lstrip("+").startswith("sweep=") for o in overrides)
+    provenance.append(run_dir, provenance.launch_entry(overrides, multirun, _gl_info(train_env),
+                                                       t.num_threads, start_frames))
     buffer = ReplayBuffer(
         capacity=t.replay_capacity,
         frame_shape=train_env.frame_shape,
@@ -121,6 +138,7 @@ def train(cfg: DictConfig, run_dir: Path):
         if collector.done:
             print(f"simsr: the run is complete ({collector.frames} >= trainer.total_frames="
                   f"{t.total_frames}); raise trainer.total_frames to train further", flush=True)
+            status.write(run_dir, "complete", collector.frames, t.total_frames, logs=logs)
             return None
     checkpointer = Checkpointer(run_dir, plain, collector, evaluator, buffer, train_env.obs_shape,
                                 train_env.action_dim, t.checkpoint_every_frames,
@@ -146,8 +164,18 @@ def train(cfg: DictConfig, run_dir: Path):
         log_every_n_steps=t.log_every_updates,
         deterministic=t.deterministic,
     )
+    status.write(run_dir, "running", collector.frames, t.total_frames, logs=logs)
     trainer.fit(agent, loader)
+    status.write(run_dir, "complete" if collector.done else "stopped", collector.frames,
+                 t.total_frames, logs=logs)
     return trainer
+
+
+def _gl_info(env) -> dict | None:
+    try:
+        return env.gl_info()
+    except Exception as exc:  # noqa: BLE001 (provenance must not stop a run that renders)
+        return {"error": one_line(exc)}
 
 
 def restore(payload: dict, path: Path, agent, collector, evaluator, buffer) -> None:
@@ -170,12 +198,21 @@ def restore(payload: dict, path: Path, agent, collector, evaluator, buffer) -> N
 
 @hydra.main(config_path=str(CONFIG_DIR), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
-    run_dir = Path(HydraConfig.get().runtime.output_dir)
+    from hydra.types import RunMode
+
+    hydra_cfg = HydraConfig.get()
+    run_dir = Path(hydra_cfg.runtime.output_dir)
+    log = Path(run_dir) / f"{hydra_cfg.job.name}.log"
     try:
-        train(cfg, run_dir)  # checks cfg again: a job may come from a command cli.run did not see
+        # checks cfg again: a job may come from a command cli.run did not see
+        command = [*(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
+                   *hydra_cfg.overrides.task]
+        train(cfg, run_dir, command, [provenance.relative(log)])
     except SimSRError as err:
         print(f"simsr: error: {one_line(err)}", file=sys.stderr)
-        sys.exit(2)
+        if hydra_cfg.mode != RunMode.MULTIRUN:
+            sys.exit(2)
+        # A sweep's other jobs go on; its summary names this one (status.json).
 
 
 if __name__ == "__main__":

@@ -161,6 +161,10 @@ class DMCEnv:
             composite(self._last_frame, mask, self._background.next_frame())
         return np.ascontiguousarray(self._last_frame.transpose(2, 0, 1))
 
+    def gl_info(self) -> dict[str, str] | None:
+        """The OpenGL renderer this env renders with; None for a states env (it renders nothing)."""
+        return None if self._renderer is None else self._renderer.gl_strings()
+
     def background_info(self) -> dict[str, Any] | None:
         """With backgrounds: this env's split, source and clips (``backgrounds.json``)."""
         if self._background is None:

@@ -147,6 +147,15 @@ class FrameRenderer:
         ctx = self.physics.contexts.mujoco.ptr
         return {"shadowsize": int(ctx.shadowSize), "offsamples": int(ctx.offSamples)}
 
+    def gl_strings(self) -> dict[str, str]:
+        """The OpenGL renderer, version and vendor of this renderer's context (e.g. llvmpipe:
+        Mesa's CPU rasteriser, or a GPU)."""
+        from OpenGL import GL  # noqa: PLC0415 (PyOpenGL: dm_control's EGL/OSMesa backends)
+
+        with self.physics.contexts.gl.make_current():
+            return {name.lower(): GL.glGetString(getattr(GL, f"GL_{name}")).decode(errors="replace")
+                    for name in ("RENDERER", "VERSION", "VENDOR")}
+
     def render(self) -> np.ndarray:
         """The current frame, ``(height, width, 3)`` uint8; a view dm_control may reuse."""
         if self.physics.model is not self._model:

@@ -1,0 +1,138 @@
+"""Where a run came from: ``<run>/provenance.json``, one entry per launch (a resume adds one).
+
+Each entry: the command, the code (git commit, local changes), the package versions, the
+rendering stack (``MUJOCO_GL`` and the OpenGL renderer string: llvmpipe or a GPU), the machine
+(CPU and GPU model, cores, host, Slurm job) and the frame the launch started at. Paths are
+written relative to the working directory the run was launched from.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import platform
+import shlex
+import socket
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+FILE = "provenance.json"
+REPO = Path(__file__).resolve().parents[2]
+PACKAGES = ("simsr", "torch", "mujoco", "dm-control", "lightning", "hydra-core", "omegaconf",
+            "numpy", "hydra-joblib-launcher", "hydra-submitit-launcher", "submitit")
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def machine_info(num_threads: int | None) -> dict:
+    import torch  # noqa: PLC0415
+
+    info = {
+        "cpu": cpu_model(),
+        "cores": os.cpu_count(),
+        "affinity_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "torch_threads": num_threads,
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
+    }
+    try:
+        info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        pass
+    return info
+
+
+def git_info(repo: Path = REPO) -> dict:
+    """The checkout's commit and whether tracked files had local changes (None outside git)."""
+    def git(*args: str) -> str | None:
+        try:
+            out = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True,
+                                 check=True, timeout=30)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return out.stdout.strip()
+
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return {
+        "commit": git("rev-parse", "HEAD"),
+        "dirty": bool(status) if status is not None else None,
+        "dirty_files": [line.split(None, 1)[1] for line in status.splitlines()] if status else [],
+    }
+
+
+def package_versions() -> dict[str, str | None]:
+    versions = {}
+    for name in PACKAGES:
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    return versions
+
+
+def command_line(overrides: list[str], multirun: bool) -> str:
+    """The job as a command that runs it alone: its own overrides (a sweep job's values win
+    over its sweep's, key by key), with ``-m`` when they name a sweep file."""
+    return shlex.join(["python", "-m", "simsr.train", *(["-m"] if multirun else []), *overrides])
+
+
+def cluster_job() -> dict | None:
+    """The Slurm (or submitit_local) job running this, with its log files."""
+    if not os.environ.get("SUBMITIT_EXECUTOR"):
+        return ({"slurm_job_id": os.environ["SLURM_JOB_ID"]} if os.environ.get("SLURM_JOB_ID")
+                else None)
+    import submitit  # noqa: PLC0415
+
+    env = submitit.JobEnvironment()
+    return {"executor": os.environ["SUBMITIT_EXECUTOR"], "job_id": env.job_id,
+            "logs": [relative(env.paths.stdout), relative(env.paths.stderr)]}
+
+
+def relative(path: str | Path) -> str:
+    path = Path(path)
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve()).as_posix()
+    except ValueError:
+        return os.path.relpath(path.resolve(), Path.cwd().resolve())
+
+
+def launch_entry(overrides: list[str], multirun: bool, gl: dict | None,
+                 num_threads: int | None, frames: int) -> dict:
+    return {
+        "started": dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "command": command_line(overrides, multirun),
+        "start_frames": frames,
+        "git": git_info(),
+        "packages": package_versions(),
+        "mujoco_gl": os.environ.get("MUJOCO_GL"),
+        "gl": gl,
+        "machine": {**machine_info(num_threads), "host": socket.gethostname()},
+        "cluster_job": cluster_job(),
+    }
+
+
+def append(run_dir: Path, entry: dict) -> Path:
+    """Adds this launch to ``<run>/provenance.json`` (written to a temporary file, then renamed)."""
+    path = Path(run_dir) / FILE
+    launches: list = []
+    try:
+        launches = json.loads(path.read_text())["launches"]
+    except FileNotFoundError:
+        pass
+    except (OSError, ValueError, KeyError, TypeError):
+        entry = {**entry, "note": f"an unreadable {FILE} was replaced"}
+    tmp = path.with_name(f".{FILE}.tmp")
+    tmp.write_text(json.dumps({"launches": [*launches, entry]}, indent=2) + "\n")
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,53 @@
+"""Learning curves: one panel per task, one line per method, the mean over seeds of the
+evaluation return at each evaluation's frame count, shaded ± one standard error."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from simsr.report.runs import Run, mean_se
+
+
+def curve(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(frames, mean, s.e., n) over ``runs`` (the seeds of one task and method) at every frame
+    count any of them evaluated at; each point uses the seeds that have it, so runs of
+    different lengths (some still in progress) can be drawn together. s.e. is nan where n < 2."""
+    frames = np.unique(np.concatenate([r.frames for r in runs]))
+    stats = [mean_se([r.returns[r.frames == f][0] for r in runs if f in r.frames]) for f in frames]
+    mean, se, n = (np.array(column) for column in zip(*stats))
+    return frames, mean, se, n
+
+
+def method_colors(methods) -> dict[str, tuple]:
+    """The same colour for a method in every panel."""
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10"].colors
+    return {m: palette[i % len(palette)] for i, m in enumerate(sorted(set(methods)))}
+
+
+def curves(runs: list[Run], max_columns: int = 4) -> Figure:
+    tasks = sorted({r.task for r in runs})
+    colors = method_colors(r.method for r in runs)
+    columns = min(max_columns, len(tasks))
+    rows = math.ceil(len(tasks) / columns)
+    fig = Figure(figsize=(4.5 * columns, 3.5 * rows), layout="constrained")
+    axes = fig.subplots(rows, columns, squeeze=False).ravel()
+    for ax in axes[len(tasks):]:
+        fig.delaxes(ax)
+    for ax, task in zip(axes, tasks):
+        for method in sorted({r.method for r in runs if r.task == task}):
+            group = [r for r in runs if r.task == task and r.method == method]
+            frames, mean, se, n = curve(group)
+            ax.plot(frames, mean, color=colors[method], label=f"{method} (n={len(group)})")
+            ax.fill_between(frames, mean - se, mean + se, where=n >= 2,
+                            color=colors[method], alpha=0.2, linewidth=0)
+        ax.set_title(task)
+        ax.set_xlabel("environment frames")
+        ax.set_ylabel("episode return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small")
+    return fig

@@ -1,0 +1,152 @@
+"""A checkpoint's latent space: a t-SNE map coloured by value, and latent against raw distances.
+
+    python -m simsr.report tsne runs/.../seed1 --out reports/tsne
+
+Samples transitions from the checkpoint's replay save, encodes their observations with the
+online encoder as the critic sees them, and values each state with the critic at the policy's
+mean action, V(s) = min(Q1, Q2)(z, mu(s)). Panel (a) is the t-SNE embedding of the latents
+coloured by V; panel (b) plots, for random pairs, the raw observation distance against the
+latent cosine distance 1 - cos(z_i, z_j) (SimSR's), with their Spearman rank correlation.
+Writes ``tsne.png`` and ``tsne.npz`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+PROG = "python -m simsr.report tsne"
+CHUNK = 256  # observations per encoder pass
+
+
+def parse(argv: list[str]) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("checkpoint", metavar="CHECKPOINT",
+                   help="a ckpt-*.pt file or a run directory (its newest checkpoint)")
+    p.add_argument("--out", required=True, type=Path, metavar="DIR")
+    p.add_argument("--samples", type=int, default=1000, help="transitions (at most the buffer's)")
+    p.add_argument("--perplexity", type=float, default=30.0)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--pairs", type=int, default=2000, help="random pairs in the distance panel")
+    args = p.parse_args(argv)
+    for name, low in (("samples", 5), ("pairs", 1)):
+        if getattr(args, name) < low:
+            p.error(f"--{name} must be >= {low}, got {getattr(args, name)}")
+    if args.perplexity <= 0:
+        p.error(f"--perplexity must be > 0, got {args.perplexity}")
+    return args
+
+
+def sample_observations(buffer, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(logical times, observations) of ``count`` distinct transitions, drawn uniformly.
+    Without replacement, unlike ``buffer.sample``: a repeated state would be a t-SNE point
+    twice and a pair at distance zero."""
+    valid = buffer._valid_indices()
+    chosen = np.sort(np.random.default_rng(seed).choice(valid, size=min(count, valid.size), replace=False))
+    return chosen, buffer._gather(chosen)["obs"]
+
+
+def encode(agent, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(the encoder's view of obs, latents z, values V(s)): what ``act`` and the critic compute."""
+    import torch  # noqa: PLC0415
+
+    from simsr.nn.augment import center_crop  # noqa: PLC0415
+
+    views, latents, values = [], [], []
+    agent.eval()
+    with torch.no_grad():
+        for start in range(0, len(obs), CHUNK):
+            view = torch.as_tensor(obs[start:start + CHUNK])
+            if agent.cfg.crop_size is not None:  # as act(): CURL's centre crop
+                view = center_crop(view, agent.cfg.crop_size)
+            features = agent.trunk_features(view)
+            z = agent.projection(features)
+            _, _, mean_action = agent.actor(features, sample=False)
+            views.append(view.numpy())
+            latents.append(z.numpy())
+            values.append(torch.min(*agent.critic(z, mean_action)).squeeze(-1).numpy())
+    return np.concatenate(views), np.concatenate(latents), np.concatenate(values)
+
+
+def pair_distances(views: np.ndarray, latents: np.ndarray, pairs: int, seed: int):
+    """For ``pairs`` random pairs i != j: (i, j, raw observation L2, latent cosine distance).
+    Pixels are scaled to [0, 1]; state vectors are used as they are."""
+    rng = np.random.default_rng(seed + 1)
+    n = len(latents)
+    i = rng.integers(n, size=pairs)
+    j = (i + rng.integers(1, n, size=pairs)) % n
+    flat = views.reshape(n, -1).astype(np.float64)
+    if views.dtype == np.uint8:
+        flat /= 255.0
+    obs_distance = np.linalg.norm(flat[i] - flat[j], axis=1)
+    unit = latents / np.linalg.norm(latents, axis=1, keepdims=True).clip(min=1e-12)
+    latent_distance = 1.0 - np.sum(unit[i] * unit[j], axis=1)
+    return i, j, obs_distance, latent_distance
+
+
+def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
+    from sklearn.manifold import TSNE  # noqa: PLC0415
+
+    perplexity = min(perplexity, (len(latents) - 1) / 3)  # t-SNE needs perplexity < N
+    return TSNE(n_components=2, perplexity=perplexity, init="pca",
+                random_state=seed).fit_transform(latents)
+
+
+def figure(embedding, values, obs_distance, latent_distance, title: str):
+    """The two-panel Figure: (a) the embedding coloured by V, (b) latent against raw distance."""
+    from matplotlib.figure import Figure  # noqa: PLC0415
+    from scipy.stats import spearmanr  # noqa: PLC0415
+
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
+    left, right = fig.subplots(1, 2)
+    points = left.scatter(embedding[:, 0], embedding[:, 1], c=values, cmap="viridis", s=8)
+    fig.colorbar(points, ax=left, label="V(s) = min Q(z, mu(s))")
+    left.set(title="(a) t-SNE of the latents", xlabel="t-SNE 1", ylabel="t-SNE 2")
+    rho = spearmanr(obs_distance, latent_distance).statistic
+    right.scatter(obs_distance, latent_distance, s=4, alpha=0.4)
+    right.set(title=f"(b) {len(obs_distance)} pairs, Spearman rho = {rho:.3f}",
+              xlabel="observation distance (L2)", ylabel="latent distance (1 - cos)")
+    fig.suptitle(title)
+    return fig
+
+
+def main(argv: list[str]) -> int:
+    args = parse(argv)
+    import simsr  # noqa: F401, PLC0415  (MUJOCO_GL default)
+    from simsr import checkpoint  # noqa: PLC0415
+    from simsr.data import ReplayBuffer  # noqa: PLC0415
+    from simsr.errors import SimSRError  # noqa: PLC0415
+
+    try:
+        path, payload, typed, agent = checkpoint.load_agent(args.checkpoint)
+        buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
+                                             payload["replay_manifest"], seed=args.seed)
+    except SimSRError as exc:
+        print(f"simsr.report: error: {exc}", file=sys.stderr)
+        return 2
+    if len(buffer) < 5:
+        print(f"simsr.report: error: {path}'s replay buffer holds {len(buffer)} transitions; "
+              f"t-SNE needs at least 5", file=sys.stderr)
+        return 2
+
+    indices, obs = sample_observations(buffer, args.samples, args.seed)
+    views, latents, values = encode(agent, obs)
+    embedding = embed(latents, args.perplexity, args.seed)
+    pair_i, pair_j, obs_distance, latent_distance = pair_distances(views, latents, args.pairs, args.seed)
+    env = typed.env
+    title = (f"{env.domain}_{env.task}, {typed.agent.objective.name}, seed {typed.seed}, "
+             f"frame {payload['frames']}: {len(latents)} states")
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    png, npz = args.out / "tsne.png", args.out / "tsne.npz"
+    figure(embedding, values, obs_distance, latent_distance, title).savefig(png, dpi=150)
+    np.savez(npz, embedding=embedding, values=values, latents=latents, indices=indices,
+             pair_i=pair_i, pair_j=pair_j, obs_distance=obs_distance,
+             latent_distance=latent_distance, checkpoint=str(path))
+    print(png)
+    print(npz)
+    return 0

@@ -1,0 +1,313 @@
+"""`python -m simsr.report`: reading runs and records, curves, the per-task table, rliable
+aggregates, and the command line. Two real smoke runs of the trainer (seeds 1 and 2) plus
+hand-written eval.csv files whose means, standard errors and aggregates are known exactly."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from simsr.report import aggregates, figures, runs as runs_lib
+from simsr.report.runs import ReportError
+
+# (domain, task, experiment_name or None for the default, objective, seed): {frames: return}
+HAND = {
+    ("walker", "walk", None, "simsr", 1): {0: 0.0, 1000: 100.0, 2000: 300.0},
+    ("walker", "walk", None, "simsr", 2): {0: 0.0, 1000: 200.0, 2000: 500.0},
+    ("walker", "walk", None, "simsr", 3): {0: 0.0, 500: 300.0, 1000: 600.0},  # stopped at 1000
+    ("walker", "walk", "${env.domain}_${env.task}_states", "none", 1): {0: 0.0, 1000: 900.0},
+    ("finger", "spin", None, "simsr", 1): {0: 0.0, 1000: 400.0},
+    ("finger", "spin", None, "simsr", 2): {0: 0.0, 1000: 800.0},
+}
+
+
+def write_csv(path: Path, curve: dict[int, float]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["frames", "return_mean", "return_std", "episodes"])
+        for frames, value in curve.items():
+            w.writerow([frames, f"{value:.3f}", "1.000", 10])
+
+
+def write_run_dir(run_dir: Path, domain, task, experiment_name, objective, seed, curve) -> None:
+    """A run directory as simsr.train leaves it: Hydra saves config.yaml unresolved."""
+    write_csv(run_dir / "eval.csv", curve)
+    (run_dir / ".hydra").mkdir(parents=True)
+    (run_dir / ".hydra" / "config.yaml").write_text(
+        f"env:\n  domain: {domain}\n  task: {task}\n"
+        f"agent:\n  objective:\n    name: {objective}\n"
+        f"seed: {seed}\n"
+        f"experiment_name: {experiment_name or '${env.domain}_${env.task}'}\n"
+        "run_name: ${experiment_name}/${agent.objective.name}/seed${seed}\n")
+
+
+def write_record(results: Path, method: str, seed: int, curve, experiment="cartpole_swingup",
+                 task="cartpole_swingup") -> Path:
+    csv_path = results / experiment / method / f"seed{seed}.csv"
+    write_csv(csv_path, curve)
+    objective, _, variant = method.partition("-")
+    meta = {"experiment": experiment, "task": task, "obs_type": "pixels", "action_repeat": 8,
+            "objective": objective, "variant": variant or None, "seed": seed,
+            "last_eval_frames": max(curve), "complete": True}
+    csv_path.with_suffix(".json").write_text(json.dumps(meta, indent=2))
+    return csv_path
+
+
+@pytest.fixture(scope="module")
+def smoke_runs(tmp_path_factory):
+    """Two real trainer runs, nested as runs/<task>/<method>/seed<N> (the report searches)."""
+    root = tmp_path_factory.mktemp("report_runs")
+    env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
+    procs = []
+    for seed in (1, 2):
+        cmd = [sys.executable, "-m", "simsr.train",
+               f"hydra.run.dir={root / 'runs' / 'cartpole_swingup' / 'simsr' / f'seed{seed}'}",
+               "experiment=smoke", "trainer.total_frames=2000", "trainer.eval_every_frames=1000",
+               "trainer.eval_episodes=1",  # evaluation is most of a smoke run's time
+               "trainer.progress_bar=false", f"seed={seed}"]
+        procs.append(subprocess.Popen(cmd, cwd=REPO, env=env, stdout=subprocess.PIPE,
+                                      stderr=subprocess.STDOUT, text=True))
+    for proc in procs:  # both at once: most of a smoke run is start-up, not compute
+        out, _ = proc.communicate(timeout=600)
+        assert proc.returncode == 0, out[-3000:]
+    return root / "runs"
+
+
+@pytest.fixture(scope="module")
+def hand(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("report_hand")
+    for (domain, task, experiment, objective, seed), curve in HAND.items():
+        name = (experiment or "${env.domain}_${env.task}").replace("${env.domain}_${env.task}",
+                                                                  f"{domain}_{task}")
+        write_run_dir(root / name / objective / f"seed{seed}", domain, task, experiment,
+                      objective, seed, curve)
+    return root
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory) -> Path:
+    results = tmp_path_factory.mktemp("report_records") / "benchmarks" / "results"
+    write_record(results, "simsr-bf16cl", 1, {0: 5.0, 1000: 20.0, 2000: 40.0})
+    write_record(results, "simsr", 1, {0: 5.0, 1000: 15.0})  # a shorter copy of smoke seed 1
+    return results
+
+
+def hand_runs(hand):
+    return runs_lib.load([hand])
+
+
+def by_key(runs):
+    return {(r.task, r.method, r.seed): r for r in runs}
+
+
+# -- reading ----------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("run_name, task, label", [
+    ("cartpole_swingup/simsr/seed1", "cartpole_swingup", "simsr"),
+    ("cartpole_swingup_states/none/seed1", "cartpole_swingup", "states/none"),
+    ("cheetah_run_natural/simsr/seed3", "cheetah_run", "natural/simsr"),
+    ("cartpole_swingup/simsr_no_normalize/seed1", "cartpole_swingup", "simsr_no_normalize"),
+    ("smoke_states/none/seed1", "cartpole_swingup", "smoke_states/none"),  # another shape
+    ("my_runs/a/b", "cartpole_swingup", "my_runs/a/b"),
+])
+def test_method_label_from_run_name(run_name, task, label):
+    assert runs_lib.method_label(run_name, task) == label
+
+
+@pytest.mark.slow  # the two smoke runs: about two minutes, once per module
+def test_load_finds_run_dirs_and_records_and_keeps_the_longer_duplicate(smoke_runs, records):
+    runs, notes = runs_lib.collect([smoke_runs, records.parent.parent])
+    assert sorted(by_key(runs)) == [("cartpole_swingup", "simsr", 1), ("cartpole_swingup", "simsr", 2),
+                                    ("cartpole_swingup", "simsr-bf16cl", 1)]
+    seed1 = by_key(runs)[("cartpole_swingup", "simsr", 1)]
+    assert seed1.source == smoke_runs / "cartpole_swingup" / "simsr" / "seed1"
+    assert list(seed1.frames) == [0, 1000, 2000]
+    record = by_key(runs)[("cartpole_swingup", "simsr-bf16cl", 1)]
+    assert list(record.returns) == [5.0, 20.0, 40.0]
+    skipped = [n for n in notes if str(records / "cartpole_swingup" / "simsr" / "seed1.csv") in n]
+    assert len(skipped) == 1 and "2000" in skipped[0], notes
+
+
+def test_run_dir_labels_resolve_the_saved_interpolations(hand):
+    keys = sorted(by_key(hand_runs(hand)))
+    assert ("walker_walk", "states/none", 1) in keys
+    assert {m for _, m, _ in keys} == {"simsr", "states/none"}
+    assert {t for t, _, _ in keys} == {"walker_walk", "finger_spin"}
+
+
+def test_unresolvable_run_name_falls_back_to_the_default_shape(tmp_path):
+    write_run_dir(tmp_path / "r", "cheetah", "run", None, "simsr", 4, {0: 1.0})
+    config = tmp_path / "r" / ".hydra" / "config.yaml"
+    config.write_text(config.read_text().replace("run_name: ${experiment_name}", "run_name: ${nowhere}"))
+    (run,) = runs_lib.load([tmp_path])
+    assert (run.task, run.method, run.seed) == ("cheetah_run", "simsr", 4)
+
+
+def test_record_method_carries_the_experiment_folder(tmp_path):
+    write_record(tmp_path, "none", 2, {0: 1.0}, experiment="sac_state/cartpole_swingup")
+    (run,) = runs_lib.load([tmp_path])
+    assert (run.task, run.method, run.seed) == ("cartpole_swingup", "sac_state/none", 2)
+
+
+def test_missing_path_is_refused(tmp_path):
+    with pytest.raises(ReportError, match="nope"):
+        runs_lib.collect([tmp_path / "nope"])
+
+
+def test_value_at_takes_the_row_interpolates_between_and_never_extrapolates(hand):
+    run = by_key(hand_runs(hand))[("walker_walk", "simsr", 1)]
+    assert runs_lib.value_at(run, 1000) == 100.0
+    assert runs_lib.value_at(run, 1500) == pytest.approx(200.0)
+    assert runs_lib.value_at(run, 2001) is None
+
+
+# -- curves -----------------------------------------------------------------------------------
+
+def test_curves_one_panel_per_task_one_line_per_method_mean_and_se_band(hand):
+    fig = figures.curves(hand_runs(hand))
+    assert [ax.get_title() for ax in fig.axes] == ["finger_spin", "walker_walk"]
+    walker = fig.axes[1]
+    assert [line.get_label() for line in walker.get_lines()] == ["simsr (n=3)", "states/none (n=1)"]
+    simsr_line = walker.get_lines()[0]
+    # every evaluation frame count of any seed; each point the mean of the seeds that have it
+    expected = {0: [0, 0, 0], 500: [300], 1000: [100, 200, 600], 2000: [300, 500]}
+    assert list(simsr_line.get_xdata()) == list(expected)
+    assert np.allclose(simsr_line.get_ydata(), [np.mean(v) for v in expected.values()])
+    assert walker.get_legend() is not None
+    assert walker.get_xlabel() == "environment frames" and walker.get_ylabel() == "episode return"
+
+    simsr_band, none_band = walker.collections
+    vertices = np.concatenate([p.vertices for p in simsr_band.get_paths()])
+    for frames, values in expected.items():
+        at = vertices[vertices[:, 0] == frames, 1]
+        if len(values) < 2:
+            assert at.size == 0, "no band where one seed has the point"
+            continue
+        se = np.std(values, ddof=1) / np.sqrt(len(values))
+        for bound in (np.mean(values) - se, np.mean(values) + se):
+            assert np.isclose(at, bound).any(), (frames, bound, at)
+    assert sum(len(p.vertices) for p in none_band.get_paths()) == 0  # one seed: no band
+
+
+@pytest.mark.slow  # the two smoke runs: about two minutes, once per module
+def test_curves_of_real_runs_average_their_eval_csvs(smoke_runs):
+    fig = figures.curves(runs_lib.load([smoke_runs]))
+    (ax,) = fig.axes
+    (line,) = ax.get_lines()
+    assert line.get_label() == "simsr (n=2)"
+    columns = []
+    for seed in (1, 2):
+        with open(smoke_runs / "cartpole_swingup" / "simsr" / f"seed{seed}" / "eval.csv") as f:
+            rows = list(csv.DictReader(f))
+        assert [int(r["frames"]) for r in rows] == [0, 1000, 2000]
+        columns.append([float(r["return_mean"]) for r in rows])
+    assert list(line.get_xdata()) == [0, 1000, 2000]
+    assert np.allclose(line.get_ydata(), np.mean(columns, axis=0))
+
+
+# -- table ------------------------------------------------------------------------------------
+
+def test_table_means_standard_errors_interpolation_and_early_stops(hand):
+    text = runs_lib.table(hand_runs(hand), [1000, 1500, 5000])
+    rows = {tuple(c.strip() for c in line.strip("|").split("|")[:2]): line
+            for line in text.splitlines()[2:]}
+    cells = {key: [c.strip() for c in line.strip().strip("|").split("|")[2:]] for key, line in rows.items()}
+    se_1000 = np.std([100, 200, 600], ddof=1) / np.sqrt(3)
+    # at 1500: seed 1 = 200, seed 2 = 350 (interpolated); seed 3 stopped at 1000, left out
+    se_1500 = np.std([200, 350], ddof=1) / np.sqrt(2)
+    assert cells[("walker_walk", "simsr")] == ["3", f"300.0 ± {se_1000:.1f} (3)",
+                                               f"275.0 ± {se_1500:.1f} (2)", "—"]
+    assert cells[("walker_walk", "states/none")] == ["1", "900.0 ± — (1)", "—", "—"]
+    assert cells[("finger_spin", "simsr")] == ["2", "600.0 ± 200.0 (2)", "—", "—"]
+    assert "return at 1.5k frames" in text.splitlines()[0]
+
+
+# -- aggregates -------------------------------------------------------------------------------
+
+def test_aggregates_point_estimates_and_intervals(hand):
+    agg = aggregates.compute(hand_runs(hand), frames=1000, reps=200, seed=0)
+    assert agg.tasks == ["finger_spin", "walker_walk"]
+    assert list(agg.scores) == ["simsr"]  # states/none has no finger_spin run
+    assert any("left out states/none" in n and "finger_spin" in n for n in agg.notes)
+    # rliable needs equal runs per task: walker_walk keeps its first 2 of 3 seeds
+    assert agg.seeds["simsr"] == {"finger_spin": [1, 2], "walker_walk": [1, 2]}
+    assert any("dropped walker_walk seeds 3" in n for n in agg.notes), agg.notes
+    scores = agg.scores["simsr"]
+    assert np.allclose(scores, [[0.4, 0.1], [0.8, 0.2]])
+    flat = np.sort(scores.ravel())  # 0.1 0.2 0.4 0.8
+    iqm = flat[1:3].mean()  # the middle 50%
+    mean = flat.mean()
+    gap = np.mean(np.maximum(1.0 - flat, 0.0))
+    assert np.allclose(agg.points["simsr"], [iqm, mean, gap])
+    low, high = agg.intervals["simsr"]
+    assert np.all(low <= agg.points["simsr"] + 1e-12) and np.all(agg.points["simsr"] <= high + 1e-12)
+    again = aggregates.compute(hand_runs(hand), frames=1000, reps=200, seed=0)
+    assert np.array_equal(again.intervals["simsr"], agg.intervals["simsr"])  # seeded bootstrap
+    assert np.allclose(agg.profiles["simsr"][aggregates.PROFILE_THRESHOLDS == 0.5], 0.25)
+    saved = json.loads(aggregates.to_json(agg))
+    assert saved["methods"]["simsr"]["IQM"]["point"] == pytest.approx(iqm)
+    assert "| simsr | 0.300 [" in aggregates.markdown(agg)
+
+
+def test_aggregates_of_one_task_and_of_none(hand):
+    walker = [r for r in hand_runs(hand) if r.task == "walker_walk"]
+    agg = aggregates.compute(walker, frames=1000, reps=50, seed=0)
+    assert agg.scores["simsr"].shape == (3, 1)
+    assert np.allclose(agg.points["states/none"], [0.9, 0.9, 0.1])
+    assert not aggregates.compute(walker, frames=5000, reps=50, seed=0).scores
+
+
+# -- the command line -------------------------------------------------------------------------
+
+def report(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "simsr.report", *map(str, args)], cwd=REPO,
+                          capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.slow  # the two smoke runs: about two minutes, once per module
+def test_cli_writes_every_file(smoke_runs, records, hand, tmp_path):
+    out = tmp_path / "out"
+    result = report(smoke_runs, records, hand, "--out", out, "--frames", "1000", "1500",
+                    "--at", "1000", "--reps", "200")
+    assert result.returncode == 0, result.stderr
+    names = ["curves.png", "table.md", "aggregates.md", "aggregates.json", "aggregates.png",
+             "performance_profile.png"]
+    for name in names:
+        assert (out / name).stat().st_size > 0
+        assert f"wrote {out / name}" in result.stdout
+    assert "skipped" in result.stdout and "simsr/seed1.csv" in result.stdout
+    saved = json.loads((out / "aggregates.json").read_text())
+    assert saved["tasks"] == ["cartpole_swingup", "finger_spin", "walker_walk"]
+    assert list(saved["methods"]) == ["simsr"]
+    assert "| cartpole_swingup | simsr-bf16cl | 1 | 20.0 ± — (1) | 30.0 ± — (1) |" in (out / "table.md").read_text()
+
+
+def test_cli_refuses_a_missing_path_in_one_line_and_creates_nothing(tmp_path):
+    out = tmp_path / "out"
+    result = report(tmp_path / "missing", "--out", out)
+    assert result.returncode == 2
+    assert result.stderr.count("\n") == 1 and result.stderr.startswith("simsr.report: error: ")
+    assert str(tmp_path / "missing") in result.stderr
+    assert not out.exists()
+
+
+def test_cli_refuses_inputs_without_results(tmp_path):
+    (tmp_path / "empty").mkdir()
+    result = report(tmp_path / "empty", "--out", tmp_path / "out")
+    assert result.returncode == 2 and result.stderr.count("\n") == 1, result.stderr
+    assert "no results" in result.stderr and str(tmp_path / "empty") in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+def test_cli_dispatches_tsne():
+    result = report("tsne")  # no checkpoint: the tsne parser's own refusal
+    assert result.returncode == 2 and "tsne" in result.stderr

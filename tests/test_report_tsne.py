@@ -1,0 +1,127 @@
+"""`python -m simsr.report tsne` and `simsr.checkpoint.load_agent` on a real smoke run."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+from omegaconf import OmegaConf
+
+from conftest import REPO, compose
+from simsr import checkpoint
+from simsr.data import ReplayBuffer
+from simsr.report import tsne
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("tsne_run")
+    cmd = [sys.executable, "-m", "simsr.train", f"hydra.run.dir={run_dir}", "experiment=smoke",
+           "trainer.total_frames=2000", "trainer.checkpoint_every_frames=1000",
+           "trainer.progress_bar=false", "trainer.eval_episodes=1", "trainer.num_threads=1"]
+    result = subprocess.run(cmd, cwd=REPO, env={**os.environ, "MUJOCO_GL": "egl"},
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return run_dir
+
+
+@pytest.fixture(scope="module")
+def report(run_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("report") / "tsne"
+    assert tsne.main([str(run_dir), "--out", str(out), "--samples", "200", "--pairs", "300"]) == 0
+    return out
+
+
+def test_tsne_writes_the_embedding_and_the_critics_values(run_dir, report):
+    data = np.load(report / "tsne.npz")
+    assert (report / "tsne.png").stat().st_size > 0
+    assert data["embedding"].shape == (200, 2) and np.isfinite(data["embedding"]).all()
+    assert data["values"].shape == (200,) and np.isfinite(data["values"]).all()
+    assert len(np.unique(data["indices"])) == 200  # distinct transitions
+    assert data["obs_distance"].shape == data["latent_distance"].shape == (300,)
+    assert (data["obs_distance"] >= 0).all()
+    assert ((data["latent_distance"] >= -1e-6) & (data["latent_distance"] <= 2 + 1e-6)).all()
+
+    # V(s) recomputed another way: act()'s mean action, the critic on trunk + projection
+    path, payload, _, agent = checkpoint.load_agent(run_dir)
+    assert str(path) == str(data["checkpoint"]) and path.name == checkpoint.checkpoint_name(2000)
+    buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
+                                         payload["replay_manifest"])
+    obs = buffer._gather(data["indices"][:5])["obs"]
+    with torch.no_grad():
+        z = agent.projection(agent.trunk(torch.as_tensor(obs)))
+        mu = torch.as_tensor(np.stack([agent.act(o, sample=False) for o in obs]))
+        expected = torch.min(*agent.critic(z, mu)).squeeze(-1).numpy()
+    np.testing.assert_allclose(data["values"][:5], expected, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(data["latents"][:5], z.numpy(), rtol=1e-5, atol=1e-6)
+    latents = torch.as_tensor(data["latents"])
+    i, j = data["pair_i"][:3], data["pair_j"][:3]
+    cosine = torch.nn.functional.cosine_similarity(latents[i], latents[j], dim=1).numpy()
+    np.testing.assert_allclose(data["latent_distance"][:3], 1 - cosine, atol=1e-5)
+
+
+def test_the_figure_has_the_two_panels(report):
+    data = np.load(report / "tsne.npz")
+    fig = tsne.figure(data["embedding"], data["values"], data["obs_distance"],
+                      data["latent_distance"], "title")
+    panels = [ax for ax in fig.axes if ax.get_xlabel() and ax.get_label() != "<colorbar>"]
+    assert [(ax.get_xlabel(), ax.get_ylabel()) for ax in panels] == [
+        ("t-SNE 1", "t-SNE 2"), ("observation distance (L2)", "latent distance (1 - cos)")]
+    assert len(fig.axes) == 3  # and the colorbar of V
+    colorbar = next(ax for ax in fig.axes if ax not in panels)
+    assert colorbar.get_ylabel().startswith("V(s)")
+    assert "Spearman rho = " in panels[1].get_title()
+    assert len(panels[0].collections[0].get_offsets()) == 200
+
+
+def test_load_agent_restores_the_newest_checkpoints_weights(run_dir):
+    path, payload, typed, agent = checkpoint.load_agent(run_dir)
+    assert path == checkpoint.list_checkpoints(run_dir / checkpoint.CHECKPOINT_DIR)[-1]
+    assert typed.agent.objective.name == payload["config"]["agent"]["objective"]["name"]
+    state = agent.state_dict()
+    assert state.keys() == payload["agent"].keys()
+    for key, value in payload["agent"].items():
+        assert torch.equal(state[key], value), key
+
+
+def test_a_checkpoint_without_the_added_keys_loads_with_their_old_values(run_dir, tmp_path):
+    path = checkpoint.find_checkpoint(str(run_dir), "checkpoint")
+    payload = checkpoint.read(path)
+    del payload["config"]["agent"]["augment"], payload["config"]["env"]["background"]
+    old = tmp_path / checkpoint.CHECKPOINT_DIR / path.name
+    old.parent.mkdir()
+    checkpoint.write_atomic(payload, old)
+    _, _, typed, agent = checkpoint.load_agent(tmp_path)
+    assert typed.agent.augment.value == "none" and typed.env.background.value == "none"
+    assert torch.equal(agent.state_dict()["critic.q1.0.weight"], payload["agent"]["critic.q1.0.weight"])
+
+
+def test_saved_config_gives_added_keys_their_old_values_not_todays_defaults():
+    # CURL's defaults today: a LayerNorm head and 84-pixel crops; before those keys, neither
+    plain = OmegaConf.to_container(compose(["agent/objective=curl"]), resolve=True, enum_to_str=True)
+    assert checkpoint.saved_config(plain).agent.encoder.layer_norm is True
+    del plain["agent"]["encoder"]["layer_norm"], plain["agent"]["crop_size"]
+    typed = checkpoint.saved_config(plain, ["agent.batch_size=7"])
+    assert typed.agent.encoder.layer_norm is False and typed.agent.crop_size is None
+    assert typed.agent.objective.name == "curl" and typed.agent.batch_size == 7
+
+
+def test_bad_input_is_one_line_and_exit_2(run_dir, tmp_path, capsys):
+    out = tmp_path / "out"
+    damaged = tmp_path / "run" / checkpoint.CHECKPOINT_DIR / checkpoint.checkpoint_name(1000)
+    damaged.parent.mkdir(parents=True)
+    good = checkpoint.find_checkpoint(str(run_dir), "checkpoint").read_bytes()
+    damaged.write_bytes(good[: len(good) // 2])
+    (tmp_path / "empty").mkdir()
+    for target, says in [(tmp_path / "missing", "no such file or directory"),
+                         (tmp_path / "empty", "no checkpoint (ckpt-*.pt)"),
+                         (tmp_path / "run", "truncated or corrupted")]:
+        assert tsne.main([str(target), "--out", str(out)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith("simsr.report: error: ") and says in err, err
+        assert "\n" not in err
+        assert not out.exists()
