@@ -35,7 +35,6 @@ import csv
 import datetime as dt
 import json
 import os
-import platform
 import shlex
 import shutil
 import signal
@@ -45,6 +44,7 @@ import time
 from pathlib import Path
 
 from simsr.config import compose  # the config `python -m simsr.train` composes
+from simsr.provenance import git_info, machine_info
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_DIR = REPO / "benchmarks" / "results"
@@ -81,52 +81,6 @@ def repo_relative_command(command: list[str] | str) -> str:
 
 def result_name(objective: str, variant: str | None) -> str:
     return f"{objective}-{variant}" if variant else objective
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def machine_info(num_threads) -> dict:
-    import torch
-
-    info = {
-        "cpu": cpu_model(),
-        "cores": os.cpu_count(),
-        "affinity_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "torch_threads": num_threads,
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "gpu": torch.cuda.get_device_name(0) if torch.cuda.is_available() else None,
-    }
-    try:
-        info["load_average_at_start"] = [round(x, 2) for x in os.getloadavg()]
-    except OSError:
-        pass
-    return info
-
-
-def git_info() -> dict:
-    def git(*args: str) -> str | None:
-        try:
-            out = subprocess.run(["git", *args], cwd=REPO, capture_output=True, text=True, check=True)
-        except (OSError, subprocess.CalledProcessError):
-            return None
-        return out.stdout.strip()
-
-    status = git("status", "--porcelain", "--untracked-files=no")
-    return {
-        "commit": git("rev-parse", "HEAD"),
-        "dirty": bool(status) if status is not None else None,
-        # tracked files with local changes (the tree other sessions may be editing)
-        "dirty_files": [line.split(None, 1)[1] for line in status.splitlines()] if status else [],
-    }
 
 
 def earlier_parts(previous: dict, git: dict) -> list[dict]:
