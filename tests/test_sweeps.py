@@ -12,7 +12,9 @@ stable run directories that a re-run, a requeue and the report all find (issue 1
   leaves the finished job alone. A bad value in the second job is refused before anything is
   created; so are two jobs in one directory.
 - Under submitit (submitit_local), SIGUSR2, submitit's pre-timeout signal, checkpoints the run
-  and requeues the job, which continues from that checkpoint.
+  and requeues the job, which continues from that checkpoint. A job killed outright (SIGKILL)
+  is named in the sweep's summary, and re-running the command finishes it.
+- A job that fails while training does not stop the others; the summary names it.
 """
 
 from __future__ import annotations
@@ -376,3 +378,55 @@ def test_submitit_requeue_signal_checkpoints_and_the_requeued_job_continues(tmp_
     assert f"simsr: resuming from {run / 'checkpoints' / f'ckpt-{frames:09d}.pt'} at frame {frames}" in text
     assert (run / "checkpoints" / "ckpt-000008000.pt").is_file()
     assert max(_eval_frames(run)) == 8000
+
+
+@pytest.mark.slow
+def test_submitit_sweep_of_two_seeds_survives_a_killed_job_and_a_rerun_finishes_it(tmp_path):
+    """Two tiny seeds under submitit_local, as on a cluster: one job's process is killed outright
+    (SIGKILL: the OOM killer, a lost node) after its first checkpoint, while the other finishes.
+    The sweep ends with a summary naming the killed job; re-running the same command continues
+    it from its newest checkpoint and leaves the finished one alone."""
+    root = tmp_path / "sweep"
+    argv = ["-m", "+sweep=smoke", "hydra/launcher=submitit_local", f"hydra.sweep.dir={root}",
+            "trainer.total_frames=6000"]
+    runs = {s: root / "smoke_states" / "simsr" / f"seed{s}" for s in (1, 2)}
+    proc = subprocess.Popen([sys.executable, "-m", "simsr.train", *argv], cwd=tmp_path, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    killed = None
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None and killed is None:
+            record = _status(runs[2])
+            if record and record["state"] == "running" and (runs[2] / "checkpoints" / "ckpt-000001000.pt").is_file():
+                killed = record["pid"]
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.1)
+        assert killed is not None, "seed 2 never reached its first checkpoint"
+        out, err = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err[-3000:]
+    summary = err[err.index("simsr: sweep:"):].splitlines()
+    assert summary[0] == "simsr: sweep: 1 of 2 jobs finished:", err[-3000:]
+    assert summary[1].startswith(f"  experiment=smoke seed=2: {runs[2]}: did not finish (killed, or still running")
+    assert "; a re-run continues from frame " in summary[1] and "_log.out" in summary[1]
+    assert _status(runs[1])["state"] == "complete" and max(_eval_frames(runs[1])) == 6000
+    finished = runs[1] / "checkpoints" / "ckpt-000006000.pt"
+    before = finished.stat().st_mtime_ns
+    newest = sorted((runs[2] / "checkpoints").glob("ckpt-*.pt"))[-1]
+
+    second = _train(argv, tmp_path)  # the same command
+    assert second.returncode == 0, second.stderr[-3000:]
+    assert second.stdout.splitlines()[-1] == "simsr: sweep: 2 of 2 jobs finished"
+    logs = "".join(p.read_text() for p in (root / ".submitit").glob("*/*_log.out"))
+    assert f"simsr: resuming from {newest} at frame {int(newest.stem.split('-')[1])}" in logs
+    assert finished.stat().st_mtime_ns == before
+    assert _status(runs[2])["state"] == "complete" and max(_eval_frames(runs[2])) == 6000
+
+
+def _status(run: Path) -> dict | None:
+    try:
+        return json.loads((run / "status.json").read_text())
+    except (OSError, ValueError):
+        return None
