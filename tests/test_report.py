@@ -250,8 +250,11 @@ def test_aggregates_point_estimates_and_intervals(hand):
     assert np.allclose(agg.points["simsr"], [iqm, mean, gap])
     low, high = agg.intervals["simsr"]
     assert np.all(low <= agg.points["simsr"] + 1e-12) and np.all(agg.points["simsr"] <= high + 1e-12)
+    np.random.seed(123)
+    outside = np.random.get_state()[1].copy()
     again = aggregates.compute(hand_runs(hand), frames=1000, reps=200, seed=0)
     assert np.array_equal(again.intervals["simsr"], agg.intervals["simsr"])  # seeded bootstrap
+    assert np.array_equal(np.random.get_state()[1], outside)  # the caller's global RNG is left alone
     assert np.allclose(agg.profiles["simsr"][aggregates.PROFILE_THRESHOLDS == 0.5], 0.25)
     saved = json.loads(aggregates.to_json(agg))
     assert saved["methods"]["simsr"]["IQM"]["point"] == pytest.approx(iqm)

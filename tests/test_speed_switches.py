@@ -4,6 +4,7 @@ stay as they are, and one real update of the switched agent moves its parameters
 fp32 agent's does. (Timing lives in tools/bench_update.py, not here.)"""
 
 import lightning as L
+import numpy as np
 import pytest
 import torch
 
@@ -167,3 +168,28 @@ def test_switches_are_pixel_only_and_states_agents_ignore_them():
              "discount": torch.ones(16, 1)}
     fit_updates(agent, batch, 1)
     assert int(agent.num_updates) == 1
+
+
+def test_bf16_nograd_keeps_the_passes_with_gradient_in_fp32():
+    """agent.precision=bf16_nograd: the trunk passes the losses backpropagate through run in
+    fp32; those without gradient (momentum encoder, next observations, the actor's input,
+    acting) in bf16."""
+    agent, _ = make(["agent.precision=bf16_nograd"])
+    calls = []
+
+    def record(name):
+        def hook(module, args, output):
+            calls.append((name, torch.is_grad_enabled(), output.dtype))
+        return hook
+
+    hooks = [getattr(agent, n).register_forward_hook(record(n)) for n in ("trunk", "momentum_trunk")]
+    fit_updates(agent, random_batch(), 1)
+    agent.act(np.zeros(OBS_SHAPE, np.uint8), sample=False)
+    for hook in hooks:
+        hook.remove()
+    with_grad = {dtype for name, grad, dtype in calls if grad}
+    without = {dtype for name, grad, dtype in calls if not grad}
+    assert with_grad == {torch.float32}, calls
+    assert without == {torch.bfloat16}, calls
+    assert any(name == "momentum_trunk" for name, _, _ in calls)
+    assert sum(grad for _, grad, _ in calls) >= 1  # the pass the critic and representation losses share

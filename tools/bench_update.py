@@ -20,7 +20,7 @@ ratios (robust to the load of a shared machine drifting during the run).
     .venv/bin/python tools/bench_update.py --variants fp32,bf16+cl --flops  # arithmetic per update
 
 A variant is ``default`` (the composed config, after ``--precision/--channels-last/--compile``
-and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``cl`` (channels_last),
+and any ``--override``) or a ``+``-joined list of ``fp32``, ``bf16``, ``bf16_nograd``, ``cl`` (channels_last),
 ``compile``, ``summed`` or ``sequential`` (``agent.encoder_update``); what it does not name is
 off (and ``per_loss``). The last line printed is one JSON object.
 """
@@ -65,11 +65,11 @@ def switches_of(variant: str, defaults: dict) -> dict:
     tokens -= objectives
     if not tokens:
         return {**defaults, "objective": next(iter(objectives))}
-    unknown = tokens - {"fp32", "bf16", "cl", "compile", "summed", "sequential"}
-    if unknown or {"fp32", "bf16"} <= tokens or {"summed", "sequential"} <= tokens:
+    unknown = tokens - {"fp32", "bf16", "bf16_nograd", "cl", "compile", "summed", "sequential"}
+    if unknown or len(tokens & {"fp32", "bf16", "bf16_nograd"}) > 1 or {"summed", "sequential"} <= tokens:
         sys.exit(f"bench_update: bad variant {variant!r}; use default or e.g. bf16+cl+compile")
     encoder_update = next((t for t in ("summed", "sequential") if t in tokens), "per_loss")
-    return {"precision": "bf16" if "bf16" in tokens else "fp32",
+    return {"precision": next((t for t in ("bf16", "bf16_nograd") if t in tokens), "fp32"),
             "channels_last": "cl" in tokens, "compile": "compile" in tokens,
             "encoder_update": encoder_update, "objective": next(iter(objectives), None)}
 
@@ -365,7 +365,7 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=None, help="torch intra-op threads (default: torch's)")
     p.add_argument("--variants", default="default",
                    help="comma-separated: default, or +-joined fp32|bf16, cl, compile (e.g. bf16+cl+compile)")
-    p.add_argument("--precision", choices=["fp32", "bf16"], default=None, help="override for 'default'")
+    p.add_argument("--precision", choices=["fp32", "bf16", "bf16_nograd"], default=None, help="override for 'default'")
     p.add_argument("--channels-last", type=parse_bool, default=None, help="override for 'default'")
     p.add_argument("--compile", type=parse_bool, default=None, help="override for 'default'")
     p.add_argument("--override", action="append", default=[], help="extra Hydra override (repeatable)")

@@ -1,7 +1,8 @@
 """How far one update's quantities move under bf16 + channels_last, against fp32, same weights.
 
 Builds two agents with identical weights, one fp32 (contiguous) and one with the speed switches
-(``agent.precision=bf16 agent.channels_last=true``), from a run's checkpoint or freshly
+(``agent.precision=bf16 agent.channels_last=true``; ``--precision bf16_nograd``: bf16 only for the passes
+without gradient), from a run's checkpoint or freshly
 initialised, and feeds both the same batches with the same random draws. For each batch it
 measures, bf16 against fp32:
 
@@ -42,8 +43,12 @@ from simsr.data import ReplayBuffer
 from simsr.errors import SimSRError
 from simsr.train import build_env
 
-FAST = ["agent.precision=bf16", "agent.channels_last=true"]
+FAST = ["agent.precision=bf16", "agent.channels_last=true"]  # --precision replaces the first
 SLOW = ["agent.precision=fp32", "agent.channels_last=false"]
+
+
+def fast_switches(args) -> list[str]:
+    return [f"agent.precision={args.precision}", *FAST[1:]]
 
 
 def agents_and_batches(args):
@@ -57,11 +62,12 @@ def agents_and_batches(args):
         slow = SimSRAgent(obs_shape, action_dim, cfg.agent)
         buffer = random_episodes(env, args.fresh_frames, args.seed)
         env.close()
-        fast_cfg = compose([*overrides, *FAST])
+        fast_cfg = compose([*overrides, *fast_switches(args)])
     else:
         try:
             path, payload, _, slow = checkpoint.load_agent(args.target, SLOW)
-            fast_cfg = checkpoint.saved_config(payload["config"], [*checkpoint.LOAD_SETTINGS, *FAST])
+            fast_cfg = checkpoint.saved_config(payload["config"],
+                                               [*checkpoint.LOAD_SETTINGS, *fast_switches(args)])
             buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
                                                  payload["replay_manifest"], seed=args.seed)
         except SimSRError as exc:
@@ -186,6 +192,8 @@ def main(argv=None) -> int:
     p.add_argument("--act", type=int, default=16, help="observations through agent.act")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=None)
+    p.add_argument("--precision", choices=["bf16", "bf16_nograd"], default="bf16",
+                   help="the fast agent's agent.precision (with channels_last)")
     args = p.parse_args(argv)
     if args.fresh == (args.target is not None):
         p.error("give a checkpoint or run directory, or --fresh")

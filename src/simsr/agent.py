@@ -84,7 +84,9 @@ class SimSRAgent(L.LightningModule):
         # Speed switches (README "Performance"); they change how fast, not what, an update computes.
         # channels_last and compile concern the conv trunks: a states agent ignores them.
         pixels = len(obs_shape) == 3
-        self.bf16 = cfg.precision == Precision.bf16 and pixels
+        # bf16 conv passes: all of them, or only those without gradient (bf16_nograd)
+        self.bf16 = cfg.precision in (Precision.bf16, Precision.bf16_nograd) and pixels
+        self.bf16_with_grad = cfg.precision == Precision.bf16
         self.channels_last = bool(cfg.channels_last) and pixels
         if self.channels_last:
             self.trunk.to(memory_format=torch.channels_last)
@@ -247,8 +249,8 @@ class SimSRAgent(L.LightningModule):
         obs, next_obs = self._as_input(batch["obs"]), self._as_input(batch["next_obs"])
         with self.autocast():
             features = self.trunk(obs)
-            with torch.no_grad():
-                next_features = self.trunk(next_obs)
+        with torch.no_grad(), self.autocast():
+            next_features = self.trunk(next_obs)
         features, next_features = features.float(), next_features.float()
         z = self.projection(features)
         with torch.no_grad():
@@ -352,12 +354,13 @@ class SimSRAgent(L.LightningModule):
             module.compile(dynamic=False)
 
     def autocast(self):
-        """bf16 autocast for the conv trunks only (``precision: bf16``): the callers convert the
-        trunk's features to fp32 before the projection, so the L2 normalisation, the cosine
-        matrices, every loss and the log-probabilities are computed in fp32."""
-        if self.bf16:  # a states agent's MLP trunk stays fp32
+        """bf16 autocast for the conv trunks only (``precision: bf16``; with ``bf16_nograd``
+        only for passes entered without gradient): the callers convert the trunk's features to
+        fp32 before the projection, so the L2 normalisation, the cosine matrices, every loss
+        and the log-probabilities are computed in fp32."""
+        if self.bf16 and (self.bf16_with_grad or not torch.is_grad_enabled()):
             return torch.autocast(device_type=self.device.type, dtype=torch.bfloat16)
-        return nullcontext()
+        return nullcontext()  # a states agent's MLP trunk stays fp32
 
     def _as_input(self, obs: torch.Tensor) -> torch.Tensor:
         """Pixels as the trunk wants them: NHWC-strided under ``channels_last`` (the layout

@@ -41,7 +41,7 @@ def choices(name: str, *values: str) -> type[Enum]:
 ObsType = choices("ObsType", *OBS_TYPES)
 RenderQuality = choices("RenderQuality", *RENDER_QUALITIES)
 Background = choices("Background", *BACKGROUNDS)
-Precision = choices("Precision", "fp32", "bf16")
+Precision = choices("Precision", "fp32", "bf16", "bf16_nograd")
 EncoderUpdate = choices("EncoderUpdate", "per_loss", "summed", "sequential")
 Augment = choices("Augment", "none", "shift")
 Accelerator = choices("Accelerator", "cpu", "gpu", "cuda", "mps", "auto")  # Lightning's names

@@ -82,12 +82,17 @@ def compute(runs: list[Run], frames: int, reps: int, seed: int) -> Aggregates:
     if not scores:
         return result
     # rliable draws its bootstrap indices from numpy's global RNG (np.random.choice), not
-    # from the random_state it accepts, so seeding that is what makes the intervals repeat.
-    np.random.seed(seed)
-    result.points, result.intervals = rly.get_interval_estimates(scores, aggregate, reps=reps)
-    np.random.seed(seed)
-    result.profiles, result.profile_intervals = rly.create_performance_profile(
-        scores, PROFILE_THRESHOLDS, reps=reps)
+    # from the random_state it accepts, so seeding that is what makes the intervals repeat;
+    # the caller's global RNG state is put back afterwards.
+    outside = np.random.get_state()
+    try:
+        np.random.seed(seed)
+        result.points, result.intervals = rly.get_interval_estimates(scores, aggregate, reps=reps)
+        np.random.seed(seed)
+        result.profiles, result.profile_intervals = rly.create_performance_profile(
+            scores, PROFILE_THRESHOLDS, reps=reps)
+    finally:
+        np.random.set_state(outside)
     return result
 
 
