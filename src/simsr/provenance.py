@@ -125,6 +125,7 @@ def launch_entry(overrides: list[str], multirun: bool, gl: dict | None,
 def append(run_dir: Path, entry: dict) -> Path:
     """Adds this launch to ``<run>/provenance.json`` (written to a temporary file, then renamed)."""
     path = Path(run_dir) / FILE
+    path.parent.mkdir(parents=True, exist_ok=True)  # Hydra made it; a direct train() call may not have
     launches: list = []
     try:
         launches = json.loads(path.read_text())["launches"]
