@@ -24,6 +24,7 @@ import functools
 import itertools
 import json
 import os
+import shlex
 import signal
 import subprocess
 import sys
@@ -316,6 +317,13 @@ def test_a_sweep_goes_on_past_a_failed_job_and_its_summary_names_it(tmp_path):
     assert summary[1].endswith(f"; a re-run continues from frame 1000; log: {seed2 / 'train.log'}")
     assert json.loads((tmp_path / "runs/smoke_states/simsr/seed1/status.json").read_text())["state"] == "complete"
     assert json.loads((tmp_path / seed2 / "status.json").read_text())["state"] == "failed"
+    # provenance.json's command runs that one job alone, into the same directory
+    launches = json.loads((tmp_path / "runs/smoke_states/simsr/seed1/provenance.json").read_text())["launches"]
+    assert len(launches) == 2
+    words = shlex.split(launches[-1]["command"])
+    assert words[:4] == ["python", "-m", "simsr.train", "-m"]
+    jobs = cli.preflight_command_line(words[3:])
+    assert [run_dir for _, run_dir in jobs] == [Path("runs/smoke_states/simsr/seed1")]
 
 
 def test_bad_value_in_the_second_job_is_refused_before_any_directory(tmp_path):

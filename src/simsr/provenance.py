@@ -1,9 +1,9 @@
 """Where a run came from: ``<run>/provenance.json``, one entry per launch (a resume adds one).
 
-Each entry: the command, the code (git commit, local changes), the package versions, the
+Each entry: the job's command, the code (git commit, local changes), the package versions, the
 rendering stack (``MUJOCO_GL`` and the OpenGL renderer string: llvmpipe or a GPU), the machine
-(CPU and GPU model, cores, host, Slurm job) and the frame the launch started at. Paths are
-written relative to the working directory the run was launched from.
+(CPU and GPU model, cores, host, Slurm job) and the frame the launch started at. Log paths
+are relative to the working directory the run was launched from.
 """
 
 from __future__ import annotations
@@ -82,8 +82,9 @@ def package_versions() -> dict[str, str | None]:
 
 
 def command_line(overrides: list[str], multirun: bool) -> str:
-    """The job as a command that runs it alone: its own overrides (a sweep job's values win
-    over its sweep's, key by key), with ``-m`` when they name a sweep file."""
+    """The job as a command that runs it alone: its own overrides, each a single value, with
+    ``-m`` for a sweep's job (a command-line value wins over its sweep file's, key by key, so
+    the command is one job, into the same directory)."""
     return shlex.join(["python", "-m", "simsr.train", *(["-m"] if multirun else []), *overrides])
 
 
@@ -107,11 +108,12 @@ def relative(path: str | Path) -> str:
         return os.path.relpath(path.resolve(), Path.cwd().resolve())
 
 
-def launch_entry(overrides: list[str], multirun: bool, gl: dict | None,
-                 num_threads: int | None, frames: int) -> dict:
+def launch_entry(command: str | None, gl: dict | None, num_threads: int | None,
+                 frames: int) -> dict:
+    """``command``: None when train() was called from Python, not by ``python -m simsr.train``."""
     return {
         "started": dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "command": command_line(overrides, multirun),
+        "command": command,
         "start_frames": frames,
         "git": git_info(),
         "packages": package_versions(),

@@ -58,14 +58,14 @@ def buffer_bytes(capacity: int, env) -> int:
     return nbytes_for(capacity, env.frame_shape, env.action_dim, env.obs_dtype)
 
 
-def train(cfg: DictConfig, run_dir: Path, overrides: list[str] | None = None,
+def train(cfg: DictConfig, run_dir: Path, command: str | None = None,
           logs: list[str] | None = None):
     """Build env -> collector -> buffer -> dataset -> agent and fit; continue from the run
     directory's newest checkpoint (or `resume=PATH`) if there is one. Returns the Trainer.
-    ``overrides``: the job's command line (provenance.json); ``logs``: its log files (status.json)."""
+    ``command``: the job's command line (provenance.json); ``logs``: its log files (status.json)."""
     logs = [*(logs or []), *((provenance.cluster_job() or {}).get("logs") or [])]
     try:
-        return _train(cfg, Path(run_dir), overrides or [], logs)
+        return _train(cfg, Path(run_dir), command, logs)
     except BaseException as exc:
         if Path(run_dir).is_dir():
             status.write(run_dir, "failed", None, None, logs=logs,
@@ -73,7 +73,7 @@ def train(cfg: DictConfig, run_dir: Path, overrides: list[str] | None = None,
         raise
 
 
-def _train(cfg: DictConfig, run_dir: Path, overrides: list[str], logs: list[str]):
+def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str]):
     # Imported here, not at the top: a mistyped command line is refused in a second,
     # without loading torch and Lightning first.
     import lightning as L
@@ -107,9 +107,8 @@ def _train(cfg: DictConfig, run_dir: Path, overrides: list[str], logs: list[str]
 
     write_record(run_dir, train_env, eval_env)  # <run>/backgrounds.json when there are videos
     start_frames = int(payload["frames"]) if payload else 0
-    multirun = any(o.lstrip("+").startswith("sweep=") for o in overrides)
-    provenance.append(run_dir, provenance.launch_entry(overrides, multirun, _gl_info(train_env),
-                                                       t.num_threads, start_frames))
+    provenance.append(run_dir, provenance.launch_entry(command, _gl_info(train_env), t.num_threads,
+                                                       start_frames))
     buffer = ReplayBuffer(
         capacity=t.replay_capacity,
         frame_shape=train_env.frame_shape,
@@ -205,8 +204,9 @@ def main(cfg: DictConfig) -> None:
     log = Path(run_dir) / f"{hydra_cfg.job.name}.log"
     try:
         # checks cfg again: a job may come from a command cli.run did not see
-        command = [*(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
-                   *hydra_cfg.overrides.task]
+        overrides = [*(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
+                     *hydra_cfg.overrides.task]
+        command = provenance.command_line(overrides, hydra_cfg.mode == RunMode.MULTIRUN)
         train(cfg, run_dir, command, [provenance.relative(log)])
     except SimSRError as err:
         print(f"simsr: error: {one_line(err)}", file=sys.stderr)
