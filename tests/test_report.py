@@ -250,6 +250,9 @@ def test_aggregates_point_estimates_and_intervals(hand):
     assert np.allclose(agg.points["simsr"], [iqm, mean, gap])
     low, high = agg.intervals["simsr"]
     assert np.all(low <= agg.points["simsr"] + 1e-12) and np.all(agg.points["simsr"] <= high + 1e-12)
+    # stratified: runs are resampled within each task, so the mean stays within what the two
+    # tasks' columns allow (0.25 to 0.5); resampling all four scores together would reach 0.1-0.8
+    assert 0.25 - 1e-12 <= low[1] and high[1] <= 0.5 + 1e-12
     np.random.seed(123)
     outside = np.random.get_state()[1].copy()
     again = aggregates.compute(hand_runs(hand), frames=1000, reps=200, seed=0)

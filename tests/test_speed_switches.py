@@ -172,8 +172,7 @@ def test_switches_are_pixel_only_and_states_agents_ignore_them():
 
 def test_bf16_nograd_keeps_the_passes_with_gradient_in_fp32():
     """agent.precision=bf16_nograd: the trunk passes the losses backpropagate through run in
-    fp32; those without gradient (momentum encoder, next observations, the actor's input,
-    acting) in bf16."""
+    fp32; those without gradient (momentum encoder, next observations, acting) in bf16."""
     agent, _ = make(["agent.precision=bf16_nograd"])
     calls = []
 
@@ -192,4 +191,3 @@ def test_bf16_nograd_keeps_the_passes_with_gradient_in_fp32():
     assert with_grad == {torch.float32}, calls
     assert without == {torch.bfloat16}, calls
     assert any(name == "momentum_trunk" for name, _, _ in calls)
-    assert sum(grad for _, grad, _ in calls) >= 1  # the pass the critic and representation losses share

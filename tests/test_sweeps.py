@@ -314,7 +314,7 @@ def test_a_sweep_goes_on_past_a_failed_job_and_its_summary_names_it(tmp_path):
     assert summary[0] == "simsr: sweep: 1 of 2 jobs finished:"
     assert len(summary) == 2
     assert summary[1].startswith(f"  experiment=smoke seed=2: {seed2}: failed: replay chunk ")
-    assert summary[1].endswith(f"; a re-run continues from frame 1000; log: {seed2 / 'train.log'}")
+    assert summary[1].endswith(f"; newest checkpoint: frame 1000; log: {seed2 / 'train.log'}")
     assert json.loads((tmp_path / "runs/smoke_states/simsr/seed1/status.json").read_text())["state"] == "complete"
     assert json.loads((tmp_path / seed2 / "status.json").read_text())["state"] == "failed"
     # provenance.json's command runs that one job alone, into the same directory
@@ -417,8 +417,9 @@ def test_submitit_sweep_of_two_seeds_survives_a_killed_job_and_a_rerun_finishes_
     assert proc.returncode == 1, err[-3000:]
     summary = err[err.index("simsr: sweep:"):].splitlines()
     assert summary[0] == "simsr: sweep: 1 of 2 jobs finished:", err[-3000:]
-    assert summary[1].startswith(f"  experiment=smoke seed=2: {runs[2]}: did not finish (killed, or still running")
-    assert "; a re-run continues from frame " in summary[1] and "_log.out" in summary[1]
+    assert summary[1].startswith(f"  experiment=smoke seed=2: {runs[2]}: did not finish: killed, or still running")
+    assert "; newest checkpoint: frame " in summary[1] and "_log.out" in summary[1]
+    assert "a trainer still holds it" not in summary[1]  # the kill released its lock
     assert _status(runs[1])["state"] == "complete" and max(_eval_frames(runs[1])) == 6000
     finished = runs[1] / "checkpoints" / "ckpt-000006000.pt"
     before = finished.stat().st_mtime_ns
@@ -438,3 +439,22 @@ def _status(run: Path) -> dict | None:
         return json.loads((run / "status.json").read_text())
     except (OSError, ValueError):
         return None
+
+
+def test_a_run_directory_in_use_is_refused_before_anything(tmp_path):
+    """One trainer per run directory: while one holds it (running, or a re-run of a sweep whose
+    job is still queued on the cluster and starts), another command for it is refused."""
+    from simsr import status
+
+    run = tmp_path / "run"
+    run.mkdir()
+    with status.locked(run):
+        assert status.in_use(run)
+        with pytest.raises(status.RunDirectoryInUse, match="is in use by another trainer"):
+            with status.locked(run):
+                pass
+        with pytest.raises(ConfigError) as refused:
+            cli.preflight_command_line(["experiment=smoke", "env.obs_type=states", f"hydra.run.dir={run}"])
+        assert f"run directory {run} is in use by another trainer (pid {os.getpid()} on " in str(refused.value)
+    assert not status.in_use(run)
+    assert sorted(p.name for p in run.iterdir()) == [".lock"]

@@ -107,3 +107,21 @@ def test_smoke_run_ends_with_its_status(smoke_run):
     record = json.loads((smoke_run / "status.json").read_text())
     assert (record["state"], record["frames"], record["total_frames"]) == ("complete", SMOKE_FRAMES, SMOKE_FRAMES)
     assert record["logs"] and record["logs"][0].endswith("train.log")
+
+
+def test_a_fresh_start_drops_what_a_launch_without_checkpoint_left(tmp_path):
+    """A launch killed before its first checkpoint leaves eval.csv rows and TensorBoard events
+    that no checkpoint covers; the next launch starts afresh, and its rows and curves replace
+    them instead of following them."""
+    run = tmp_path / "run"
+    args = ("experiment=smoke", "env.obs_type=states", "trainer.total_frames=2000",
+            "trainer.eval_every_frames=1000", "trainer.progress_bar=false")
+    assert run_train(run, *args).returncode == 0
+    for ckpt in (run / "checkpoints").glob("ckpt-*.pt"):
+        ckpt.unlink()  # as if killed before its first checkpoint
+    result = run_train(run, *args)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "resuming" not in result.stdout
+    with open(run / "eval.csv") as f:
+        assert [int(r["frames"]) for r in csv.DictReader(f)] == [0, 1000, 2000]
+    assert [s for s, _ in scalars(run)["eval/return_mean"]] == [0, 1000, 2000]

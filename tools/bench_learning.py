@@ -144,6 +144,7 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "action_repeat": cfg.env.action_repeat,
         "objective": objective,
         "variant": args.variant,
+        "run_name": cfg.run_name,  # simsr.report's label of the run
         "seed": args.seed,
         "total_frames": int(cfg.trainer.total_frames),
         "eval_every_frames": int(cfg.trainer.eval_every_frames),
@@ -214,6 +215,8 @@ def main(argv=None) -> int:
     # A variant names itself in run_name, so that `python -m simsr.report` tells it apart
     # from the method as configured (run_name does not steer learning: a resume may change it).
     variant_name = [f"run_name=${{experiment_name}}/{name}/seed${{seed}}"] if args.variant else []
+    if variant_name:
+        cfg = compose([f"experiment={args.experiment}", f"seed={args.seed}", *variant_name, *args.overrides])
     user_command = ["python", "-m", "simsr.train", f"experiment={args.experiment}", f"seed={args.seed}",
                     *variant_name, *args.overrides]
     # The trainer runs in the repository root: the run directory relative to it is the same

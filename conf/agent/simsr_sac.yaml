@@ -59,7 +59,7 @@ optim:
 # measured speed and the learning runs that decided the default: README "Performance", "Results".
 precision: fp32        # fp32 | bf16: autocast of the conv trunks only; projections, L2 norm, cosines,
                        # losses and log-probs stay fp32 | bf16_nograd: bf16 only for the trunk passes
-                       # without gradient (momentum encoder, next observations, the actor's input,
-                       # acting); the passes the losses backpropagate through stay fp32
+                       # without gradient (momentum encoder, next observations, acting); the pass
+                       # the losses backpropagate through stays fp32
 channels_last: false   # NHWC conv trunks (oneDNN's native layout)
 compile: false         # torch.compile of the conv trunks

@@ -51,6 +51,11 @@ def checkpoint_name(frames: int) -> str:
     return f"ckpt-{frames:09d}.pt"
 
 
+def checkpoint_frames(path: Path) -> int:
+    """The frame count a checkpoint file's name carries."""
+    return int(_NAME.match(Path(path).name).group(1))
+
+
 def list_checkpoints(directory: Path) -> list[Path]:
     """Complete checkpoint files in ``directory``, oldest first (temporary files excluded)."""
     if not directory.is_dir():

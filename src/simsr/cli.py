@@ -15,6 +15,7 @@ from __future__ import annotations
 import itertools
 import os
 import sys
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -41,21 +42,25 @@ def run(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
     if jobs is None or not jobs.multirun:
         main()
         return
+    launched = time.time()
     try:
         main()
     finally:
         from simsr import status  # noqa: PLC0415
 
-        lines, all_finished = status.summary(jobs)
+        lines, all_finished = status.summary(jobs, since=launched)
         print("\n".join(lines), file=sys.stderr if not all_finished else sys.stdout, flush=True)
     if not all_finished:
         sys.exit(1)
 
 
 class Jobs(list):
-    """The ``(sweep values, run directory)`` of each job a command line runs."""
+    """The ``(sweep values, run directory)`` of each job a command line runs, and whether
+    Hydra runs them as a sweep."""
 
-    multirun = False
+    def __init__(self, jobs, multirun: bool):
+        super().__init__(jobs)
+        self.multirun = multirun
 
 
 def preflight_command_line(argv: Sequence[str]) -> Jobs | None:
@@ -86,9 +91,9 @@ def preflight_command_line(argv: Sequence[str]) -> Jobs | None:
                               f"{run_dir}; sweep over a key that names the run (seed, experiment, "
                               f"agent/objective) or set run_name for the variant")
         seen[run_dir] = job
-    jobs = Jobs((job, run_dir) for run_dir, job in seen.items())
-    jobs.multirun = multirun
-    return jobs
+    # hydra.mode=MULTIRUN without -m: one job, but Hydra runs it as a sweep
+    return Jobs(((job, run_dir) for run_dir, job in seen.items()),
+                multirun or "hydra.mode=MULTIRUN" in overrides)
 
 
 def job_configs(overrides: list[str], multirun: bool) -> Iterator[tuple[str, DictConfig]]:
@@ -186,6 +191,10 @@ def preflight(cfg: DictConfig, built: dict | None = None) -> Path:
         raise ConfigError(f"agent.objective.name={typed.agent.objective.name!r} is not the chosen "
                           f"objective {chosen}; choose one with agent/objective=NAME")
     run_dir = _run_dir(cfg)
+    from simsr import status  # noqa: PLC0415
+
+    if status.in_use(run_dir):
+        raise ConfigError(status.in_use_line(run_dir))
     plain = _plain(task_cfg)
     key = json.dumps([plain["env"], plain["agent"], plain["trainer"]], sort_keys=True)
     built = {} if built is None else built

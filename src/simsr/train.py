@@ -6,8 +6,10 @@
 from __future__ import annotations
 
 import copy
+import functools
 import logging
 import sys
+import time
 import warnings
 from pathlib import Path
 
@@ -63,17 +65,39 @@ def train(cfg: DictConfig, run_dir: Path, command: str | None = None,
     """Build env -> collector -> buffer -> dataset -> agent and fit; continue from the run
     directory's newest checkpoint (or `resume=PATH`) if there is one. Returns the Trainer.
     ``command``: the job's command line (provenance.json); ``logs``: its log files (status.json)."""
-    logs = [*(logs or []), *((provenance.cluster_job() or {}).get("logs") or [])]
+    run_dir, launched = Path(run_dir), time.time()
+    run_dir.mkdir(parents=True, exist_ok=True)  # Hydra made it; a direct call may not have
+    cluster = _best_effort(provenance.cluster_job) or {}
+    logs = [*(logs or []), *(cluster.get("logs") or [])]
+    with status.locked(run_dir):  # one trainer per run directory
+        note = functools.partial(_note_status, run_dir, launched=launched, logs=logs)
+        note("running")
+        try:
+            return _train(cfg, run_dir, command, note)
+        except (KeyboardInterrupt, SystemExit):  # a second Ctrl+C; submitit's requeue exit
+            note("stopped")
+            raise
+        except BaseException as exc:
+            note("failed", error=one_line(exc) if isinstance(exc, SimSRError)
+                 else f"{type(exc).__name__}: {one_line(exc)}")
+            raise
+
+
+def _note_status(run_dir: Path, state: str, **record) -> None:
+    """status.json, best effort: a full disk must not fail a run that has trained."""
+    _best_effort(status.write, run_dir, state, **record)
+
+
+def _best_effort(function, *args, **kwargs):
     try:
-        return _train(cfg, Path(run_dir), command, logs)
-    except BaseException as exc:
-        if Path(run_dir).is_dir():
-            status.write(run_dir, "failed", None, None, logs=logs,
-                         error=one_line(exc) or type(exc).__name__)
-        raise
+        return function(*args, **kwargs)
+    except Exception as exc:  # noqa: BLE001 (a record about the run must not stop it)
+        print(f"simsr: warning: {function.__module__}.{function.__name__}: {one_line(exc)}",
+              file=sys.stderr, flush=True)
+        return None
 
 
-def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str]):
+def _train(cfg: DictConfig, run_dir: Path, command: str | None, note):
     # Imported here, not at the top: a mistyped command line is refused in a second,
     # without loading torch and Lightning first.
     import lightning as L
@@ -107,8 +131,8 @@ def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str])
 
     write_record(run_dir, train_env, eval_env)  # <run>/backgrounds.json when there are videos
     start_frames = int(payload["frames"]) if payload else 0
-    provenance.append(run_dir, provenance.launch_entry(command, _gl_info(train_env), t.num_threads,
-                                                       start_frames))
+    _best_effort(provenance.append, run_dir,
+                 provenance.launch_entry(command, _gl_info(train_env), t.num_threads, start_frames))
     buffer = ReplayBuffer(
         capacity=t.replay_capacity,
         frame_shape=train_env.frame_shape,
@@ -131,13 +155,15 @@ def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str])
     collector = Collector(train_env, buffer, t.total_frames, t.seed_steps, t.log_every_updates, typed.seed)
     evaluator = Evaluator(eval_env, collector, t.eval_every_frames, t.eval_episodes, run_dir,
                           at_start=t.eval_at_start, video=t.eval_video)
+    if not payload:  # rows of an earlier launch that left no checkpoint would precede ours
+        evaluator.drop_rows_after(-1)
     if payload:
         restore(payload, resume_path, agent, collector, evaluator, buffer)
         print(f"simsr: resuming from {resume_path} at frame {collector.frames}", flush=True)
         if collector.done:
             print(f"simsr: the run is complete ({collector.frames} >= trainer.total_frames="
                   f"{t.total_frames}); raise trainer.total_frames to train further", flush=True)
-            status.write(run_dir, "complete", collector.frames, t.total_frames, logs=logs)
+            note("complete", frames=collector.frames, total_frames=t.total_frames)
             return None
     checkpointer = Checkpointer(run_dir, plain, collector, evaluator, buffer, train_env.obs_shape,
                                 train_env.action_dim, t.checkpoint_every_frames,
@@ -148,8 +174,10 @@ def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str])
     if t.progress_bar:
         callbacks.append(FrameProgressBar(collector, evaluator))
 
-    # On resume, events the interrupted run logged after its checkpoint are hidden.
-    purge = {"purge_step": collector.frames + 1} if payload else {}
+    # On resume, events the interrupted run logged after its checkpoint are hidden; on a fresh
+    # start, those of an earlier launch that left no checkpoint.
+    purge = ({"purge_step": collector.frames + 1} if payload
+             else {"purge_step": 0} if (run_dir / "tb").exists() else {})
     trainer = L.Trainer(
         accelerator=t.accelerator.value,
         devices=t.devices,
@@ -163,10 +191,10 @@ def _train(cfg: DictConfig, run_dir: Path, command: str | None, logs: list[str])
         log_every_n_steps=t.log_every_updates,
         deterministic=t.deterministic,
     )
-    status.write(run_dir, "running", collector.frames, t.total_frames, logs=logs)
+    note("running", frames=collector.frames, total_frames=t.total_frames)
     trainer.fit(agent, loader)
-    status.write(run_dir, "complete" if collector.done else "stopped", collector.frames,
-                 t.total_frames, logs=logs)
+    note("complete" if collector.done else "stopped", frames=collector.frames,
+         total_frames=t.total_frames)
     return trainer
 
 
@@ -203,10 +231,10 @@ def main(cfg: DictConfig) -> None:
     run_dir = Path(hydra_cfg.runtime.output_dir)
     log = Path(run_dir) / f"{hydra_cfg.job.name}.log"
     try:
-        # checks cfg again: a job may come from a command cli.run did not see
         overrides = [*(o for o in hydra_cfg.overrides.hydra if not o.startswith("hydra.mode=")),
                      *hydra_cfg.overrides.task]
         command = provenance.command_line(overrides, hydra_cfg.mode == RunMode.MULTIRUN)
+        # checks cfg again: a job may come from a command cli.run did not see
         train(cfg, run_dir, command, [provenance.relative(log)])
     except SimSRError as err:
         print(f"simsr: error: {one_line(err)}", file=sys.stderr)

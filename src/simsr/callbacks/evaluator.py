@@ -47,6 +47,10 @@ class Evaluator(Callback):
         self.next_eval_frames = int(state["next_eval_frames"])
         self.last_return = state["last_return"]
         self.env.load_state_dict(state["env"])
+        self.drop_rows_after(frames)
+
+    def drop_rows_after(self, frames: int) -> None:
+        """Rows of eval.csv past ``frames`` go: the run (re)writes them."""
         path = self.run_dir / "eval.csv"
         if path.exists():
             with path.open(newline="") as f:

@@ -152,9 +152,13 @@ class FrameRenderer:
         Mesa's CPU rasteriser, or a GPU)."""
         from OpenGL import GL  # noqa: PLC0415 (PyOpenGL: dm_control's EGL/OSMesa backends)
 
-        with self.physics.contexts.gl.make_current():
+        def strings():
             return {name.lower(): GL.glGetString(getattr(GL, f"GL_{name}")).decode(errors="replace")
                     for name in ("RENDERER", "VERSION", "VENDOR")}
+
+        # on the thread where dm_control keeps the context current (its render executor)
+        with self.physics.contexts.gl.make_current() as ctx:
+            return ctx.call(strings)
 
     def render(self) -> np.ndarray:
         """The current frame, ``(height, width, 3)`` uint8; a view dm_control may reuse."""

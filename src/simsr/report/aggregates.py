@@ -82,17 +82,26 @@ def compute(runs: list[Run], frames: int, reps: int, seed: int) -> Aggregates:
     if not scores:
         return result
     # rliable draws its bootstrap indices from numpy's global RNG (np.random.choice), not
-    # from the random_state it accepts, so seeding that is what makes the intervals repeat;
-    # the caller's global RNG state is put back afterwards.
+    # from the random_state it accepts. Seeding it before each method makes a method's
+    # intervals repeat, whichever other methods the report holds; the caller's global RNG
+    # state is put back afterwards.
     outside = np.random.get_state()
     try:
-        np.random.seed(seed)
-        result.points, result.intervals = rly.get_interval_estimates(scores, aggregate, reps=reps)
-        np.random.seed(seed)
-        result.profiles, result.profile_intervals = rly.create_performance_profile(
-            scores, PROFILE_THRESHOLDS, reps=reps)
+        for method, method_scores in scores.items():
+            np.random.seed(seed)
+            points, intervals = rly.get_interval_estimates({method: method_scores}, aggregate, reps=reps)
+            np.random.seed(seed)
+            profile, profile_interval = rly.create_performance_profile(
+                {method: method_scores}, PROFILE_THRESHOLDS, reps=reps)
+            result.points.update(points)
+            result.intervals.update(intervals)
+            result.profiles.update(profile)
+            result.profile_intervals.update(profile_interval)
     finally:
         np.random.set_state(outside)
+    if any(s.shape[0] < 2 for s in scores.values()):
+        result.notes.append("aggregates: one run per task gives intervals of zero width: they "
+                            "say nothing about the spread over seeds")
     return result
 
 

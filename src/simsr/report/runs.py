@@ -58,13 +58,13 @@ def method_label(run_name: str, task: str) -> str:
 
 
 def read_curve(csv_path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(frames, return_mean) of an eval.csv-format file, sorted by frames."""
+    """(frames, return_mean) of an eval.csv-format file, sorted by frames; a frame count
+    written twice (by files from before the trainer dropped a dead launch's rows) keeps its
+    last row, the launch that went on."""
     with open(csv_path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    frames = np.array([int(float(r["frames"])) for r in rows], dtype=np.int64)
-    returns = np.array([float(r["return_mean"]) for r in rows], dtype=np.float64)
-    order = np.argsort(frames, kind="stable")
-    return frames[order], returns[order]
+        by_frames = {int(float(r["frames"])): float(r["return_mean"]) for r in csv.DictReader(f)}
+    frames = np.array(sorted(by_frames), dtype=np.int64)
+    return frames, np.array([by_frames[f] for f in frames], dtype=np.float64)
 
 
 def _select(cfg, key: str):
@@ -94,8 +94,11 @@ def load_record(csv_path: Path) -> Run:
     meta = json.loads(csv_path.with_suffix(".json").read_text())
     experiment = str(meta.get("experiment", csv_path.parent.parent.name))
     task = str(meta.get("task") or experiment.split("/")[-1])
-    folders = [p for p in experiment.split("/") if p and p != task]
-    method = "/".join([*folders, csv_path.parent.name])
+    if meta.get("run_name"):  # records since run_name was recorded: labelled as run directories
+        method = method_label(str(meta["run_name"]), task)
+    else:
+        folders = [p for p in experiment.split("/") if p and p != task]
+        method = "/".join([*folders, csv_path.parent.name])
     seed = meta.get("seed")
     if seed is None:
         seed = int(SEED_PART.fullmatch(csv_path.stem).group(1))
