@@ -1,7 +1,7 @@
 """The results table, regenerated from benchmarks/results/ (written by tools/bench_learning.py).
 
 One row per ``benchmarks/results/<experiment>/<objective>[-<variant>]/``: task, objective,
-variant, seeds, evaluation return at 100k environment frames (mean ± std over seeds of each
+variant, seeds, evaluation return at 100k environment frames (mean ± standard error over seeds of each
 seed's mean over its evaluation episodes), the last evaluation, wall time per seed, machine,
 commit and the command (seed shown as ``<N>``). Published returns at 100k frames for the
 same task follow the table, from the CURL and DrQ papers.
@@ -53,12 +53,14 @@ def load_runs(results_dir: Path) -> dict[tuple[str, str], list[dict]]:
     return groups
 
 
-def mean_std(values: list[float]) -> str:
+def mean_se(values: list[float]) -> str:
+    """Mean ± standard error (sample std / sqrt(n)) over seeds."""
     if not values:
         return "—"
     if len(values) == 1:
         return f"{values[0]:.0f}"
-    return f"{statistics.mean(values):.0f} ± {statistics.stdev(values):.0f}"
+    se = statistics.stdev(values) / len(values) ** 0.5
+    return f"{statistics.mean(values):.0f} ± {se:.0f}"
 
 
 def fmt_minutes(seconds: list[float]) -> str:
@@ -109,7 +111,7 @@ def row(experiment: str, runs: list[dict]) -> dict:
         ),
         "encoder_update": first.get("encoder_update") or "—",
         "seeds": seeds,
-        "at_100k": mean_std([m["return_at_100k_mean"] for m in done]),
+        "at_100k": mean_se([m["return_at_100k_mean"] for m in done]),
         "last": finals or "—",
         "wall": fmt_minutes(walls),
         "machine": where,
@@ -138,7 +140,7 @@ def render(results_dir: Path) -> str:
         ]) + " |")
     lines.append("")
     lines.append("Return: each seed's mean over its evaluation episodes (deterministic policy), then "
-                 "mean ± std over seeds. Frames are environment frames (agent steps × action repeat).")
+                 "mean ± standard error over seeds. Frames are environment frames (agent steps × action repeat).")
     published = []
     for task in dict.fromkeys(r["experiment"] for r in rows):
         if task in PUBLISHED_100K:
