@@ -214,6 +214,22 @@ def test_sampling_is_uniform_over_valid_transitions():
     assert chi2 < dof + 6 * np.sqrt(2 * dof)
 
 
+def test_sample_distinct_draws_valid_transitions_without_replacement():
+    buf, log = synthetic(capacity=50, frame_stack=3, seed=1), Log()
+    fill(buf, log, [1, 6, 2, 11, 3, 8, 1, 9, 4])
+    valid = buf._valid_indices()
+    times, batch = buf.sample_distinct(10, seed=3)
+    assert times.size == 10 == np.unique(times).size and np.all(np.diff(times) > 0)
+    assert set(times.tolist()) <= set(valid.tolist())
+    assert np.array_equal(batch["obs"], buf.transitions(times)["obs"])
+    again, _ = buf.sample_distinct(10, seed=3)
+    assert np.array_equal(again, times)  # its own generator: the buffer's sampling RNG is untouched
+    every, _ = buf.sample_distinct(10 * valid.size, seed=0)
+    assert np.array_equal(every, valid)  # capped at what there is
+    with pytest.raises(ValueError, match="not a valid transition"):
+        buf.transitions(np.array([valid.max() + 1]))
+
+
 def test_sample_shapes_dtypes_and_no_alias_of_storage():
     buf = ReplayBuffer(capacity=30, frame_shape=(3, 4, 4), frame_stack=3, action_dim=2)
     frame = np.full((3, 4, 4), 7, np.uint8)

@@ -51,7 +51,7 @@ def test_tsne_writes_the_embedding_and_the_critics_values(run_dir, report):
     assert str(path) == str(data["checkpoint"]) and path.name == checkpoint.checkpoint_name(2000)
     buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
                                          payload["replay_manifest"])
-    obs = buffer._gather(data["indices"][:5])["obs"]
+    obs = buffer.transitions(data["indices"][:5])["obs"]
     with torch.no_grad():
         z = agent.projection(agent.trunk(torch.as_tensor(obs)))
         mu = torch.as_tensor(np.stack([agent.act(o, sample=False) for o in obs]))

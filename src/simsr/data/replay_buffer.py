@@ -242,6 +242,22 @@ class ReplayBuffer:
             "next_obs": frames[:, 1:].reshape(len(t), *self.obs_shape),
         }
 
+    def sample_distinct(self, count: int, seed: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+        """(logical times, transitions) of up to ``count`` distinct valid transitions, drawn
+        uniformly without replacement from ``seed``'s own generator, in buffer order (for
+        analyses where a repeated transition would be a duplicate point)."""
+        valid = self._valid_indices()
+        rng = np.random.default_rng(seed)
+        times = np.sort(rng.choice(valid, size=min(count, valid.size), replace=False))
+        return times, self._gather(times)
+
+    def transitions(self, times: np.ndarray) -> dict[str, np.ndarray]:
+        """The transitions at the logical times ``sample_distinct`` returned."""
+        times = np.asarray(times)
+        if not np.all(self._is_valid(times)):
+            raise ValueError("transitions: a logical time that is not a valid transition now")
+        return self._gather(times)
+
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         """A batch of uniformly drawn transitions: obs/next_obs (B, *obs_shape) in the frame
         dtype; action (B, A), reward (B, 1), discount (B, 1) float32.

@@ -45,9 +45,8 @@ def sample_observations(buffer, count: int, seed: int) -> tuple[np.ndarray, np.n
     """(logical times, observations) of ``count`` distinct transitions, drawn uniformly.
     Without replacement, unlike ``buffer.sample``: a repeated state would be a t-SNE point
     twice and a pair at distance zero."""
-    valid = buffer._valid_indices()
-    chosen = np.sort(np.random.default_rng(seed).choice(valid, size=min(count, valid.size), replace=False))
-    return chosen, buffer._gather(chosen)["obs"]
+    times, batch = buffer.sample_distinct(count, seed)
+    return times, batch["obs"]
 
 
 def encode(agent, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
