@@ -34,7 +34,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from simsr import cli
+from simsr import cli, status
 from simsr.config import CONFIG_DIR, compose
 from simsr.errors import ConfigError, SimSRError
 
@@ -315,8 +315,8 @@ def test_a_sweep_goes_on_past_a_failed_job_and_its_summary_names_it(tmp_path):
     assert len(summary) == 2
     assert summary[1].startswith(f"  experiment=smoke seed=2: {seed2}: failed: replay chunk ")
     assert summary[1].endswith(f"; newest checkpoint: frame 1000; log: {seed2 / 'train.log'}")
-    assert json.loads((tmp_path / "runs/smoke_states/simsr/seed1/status.json").read_text())["state"] == "complete"
-    assert json.loads((tmp_path / seed2 / "status.json").read_text())["state"] == "failed"
+    assert status.read(tmp_path / "runs/smoke_states/simsr/seed1")["state"] == "complete"
+    assert status.read(tmp_path / seed2)["state"] == "failed"
     # provenance.json's command runs that one job alone, into the same directory
     launches = json.loads((tmp_path / "runs/smoke_states/simsr/seed1/provenance.json").read_text())["launches"]
     assert len(launches) == 2
@@ -336,6 +336,18 @@ def test_bad_value_in_the_second_job_is_refused_before_any_directory(tmp_path):
     assert line.endswith("seed must be an integer in [0, 4294967295], got -1")
     assert not root.exists()
     assert sorted(p.name for p in tmp_path.iterdir()) == []
+
+
+def _first(ready, proc: subprocess.Popen, timeout: float = 300):
+    """``ready()``'s first value that is not None, polled while ``proc`` runs; None if it ends
+    or the timeout passes first."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        found = ready()
+        if found is not None:
+            return found
+        time.sleep(0.1)
+    return None
 
 
 def _children(pid: int) -> list[int]:
@@ -358,20 +370,16 @@ def test_submitit_requeue_signal_checkpoints_and_the_requeued_job_continues(tmp_
          f"hydra.sweep.dir={root}", "seed=1", "trainer.total_frames=8000",
          "trainer.checkpoint_every_frames=100000"],
         cwd=tmp_path, text=True, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+    def training_task():  # the job's process, once it has evaluated at 1000 frames
+        if not ((run / "eval.csv").is_file() and max(_eval_frames(run), default=0) >= 1000):
+            return None
+        controllers = [int(p.name) for p in (root / ".submitit").iterdir() if p.name.isdigit()]
+        return next((c for pid in controllers for c in _children(pid)), None)
+
     try:
-        deadline = time.monotonic() + 300
-        task = None
-        while time.monotonic() < deadline and proc.poll() is None:
-            if (run / "eval.csv").is_file() and max(_eval_frames(run), default=0) >= 1000:
-                controllers = [int(p.name) for p in (root / ".submitit").iterdir()
-                               if p.name.isdigit()]
-                tasks = [c for pid in controllers for c in _children(pid)]
-                if tasks:
-                    task = tasks[0]
-                    os.kill(task, signal.SIGUSR2)
-                    break
-            time.sleep(0.2)
+        task = _first(training_task, proc)
         assert task is not None, "the job never reached 1000 frames"
+        os.kill(task, signal.SIGUSR2)
         out, _ = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
@@ -400,16 +408,15 @@ def test_submitit_sweep_of_two_seeds_survives_a_killed_job_and_a_rerun_finishes_
     runs = {s: root / "smoke_states" / "simsr" / f"seed{s}" for s in (1, 2)}
     proc = subprocess.Popen([sys.executable, "-m", "simsr.train", *argv], cwd=tmp_path, text=True,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    killed = None
+    def training_pid():  # seed 2's trainer, once it has its first checkpoint
+        record = status.read(runs[2])
+        checkpointed = (runs[2] / "checkpoints" / "ckpt-000001000.pt").is_file()
+        return record["pid"] if record and record["state"] == "running" and checkpointed else None
+
     try:
-        deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None and killed is None:
-            record = _status(runs[2])
-            if record and record["state"] == "running" and (runs[2] / "checkpoints" / "ckpt-000001000.pt").is_file():
-                killed = record["pid"]
-                os.kill(killed, signal.SIGKILL)
-            time.sleep(0.1)
+        killed = _first(training_pid, proc)
         assert killed is not None, "seed 2 never reached its first checkpoint"
+        os.kill(killed, signal.SIGKILL)
         out, err = proc.communicate(timeout=300)
     finally:
         if proc.poll() is None:
@@ -420,7 +427,7 @@ def test_submitit_sweep_of_two_seeds_survives_a_killed_job_and_a_rerun_finishes_
     assert summary[1].startswith(f"  experiment=smoke seed=2: {runs[2]}: did not finish: killed, or still running")
     assert "; newest checkpoint: frame " in summary[1] and "_log.out" in summary[1]
     assert "a trainer still holds it" not in summary[1]  # the kill released its lock
-    assert _status(runs[1])["state"] == "complete" and max(_eval_frames(runs[1])) == 6000
+    assert status.read(runs[1])["state"] == "complete" and max(_eval_frames(runs[1])) == 6000
     finished = runs[1] / "checkpoints" / "ckpt-000006000.pt"
     before = finished.stat().st_mtime_ns
     newest = sorted((runs[2] / "checkpoints").glob("ckpt-*.pt"))[-1]
@@ -431,21 +438,12 @@ def test_submitit_sweep_of_two_seeds_survives_a_killed_job_and_a_rerun_finishes_
     logs = "".join(p.read_text() for p in (root / ".submitit").glob("*/*_log.out"))
     assert f"simsr: resuming from {newest} at frame {int(newest.stem.split('-')[1])}" in logs
     assert finished.stat().st_mtime_ns == before
-    assert _status(runs[2])["state"] == "complete" and max(_eval_frames(runs[2])) == 6000
-
-
-def _status(run: Path) -> dict | None:
-    try:
-        return json.loads((run / "status.json").read_text())
-    except (OSError, ValueError):
-        return None
+    assert status.read(runs[2])["state"] == "complete" and max(_eval_frames(runs[2])) == 6000
 
 
 def test_a_run_directory_in_use_is_refused_before_anything(tmp_path):
     """One trainer per run directory: while one holds it (running, or a re-run of a sweep whose
     job is still queued on the cluster and starts), another command for it is refused."""
-    from simsr import status
-
     run = tmp_path / "run"
     run.mkdir()
     with status.locked(run):

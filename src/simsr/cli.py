@@ -21,6 +21,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from simsr import status
 from simsr.config import CONFIG_DIR, check, compose, omegaconf_error_line
 from simsr.errors import ConfigError, SimSRError, one_line
 
@@ -46,8 +47,6 @@ def run(main: Callable[[], object], argv: Sequence[str] | None = None) -> None:
     try:
         main()
     finally:
-        from simsr import status  # noqa: PLC0415
-
         lines, all_finished = status.summary(jobs, since=launched)
         print("\n".join(lines), file=sys.stderr if not all_finished else sys.stdout, flush=True)
     if not all_finished:
@@ -191,8 +190,6 @@ def preflight(cfg: DictConfig, built: dict | None = None) -> Path:
         raise ConfigError(f"agent.objective.name={typed.agent.objective.name!r} is not the chosen "
                           f"objective {chosen}; choose one with agent/objective=NAME")
     run_dir = _run_dir(cfg)
-    from simsr import status  # noqa: PLC0415
-
     if status.in_use(run_dir):
         raise ConfigError(status.in_use_line(run_dir))
     plain = _plain(task_cfg)
