@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import csv
 import importlib.util
 import json
 import os
@@ -75,6 +76,54 @@ def test_a_run_recorded_in_two_parts_adds_up_and_names_both_commits(tmp_path):
 
     (runs,) = table.load_runs(results).values()
     assert table.row("cartpole_swingup", runs)["commit"] == "aaaaaaaa+dirty, bbbbbbbb"
+
+
+def test_a_run_killed_outright_keeps_its_record_and_a_resumed_one_adds_to_it(tmp_path):
+    """The tool and its trainer SIGKILLed together (a session's end) after an evaluation: the
+    record written while training holds that evaluation and the time so far; ``--resumed``
+    finishes the run and adds its own time once."""
+    import signal
+    import time
+
+    results, run_dir = tmp_path / "results", tmp_path / "run"
+    overrides = ["env.obs_type=states", "trainer.total_frames=4000", "trainer.seed_steps=50",
+                 "trainer.eval_every_frames=800", "trainer.eval_episodes=1",
+                 "trainer.checkpoint_every_frames=800", "trainer.progress_bar=false",
+                 "trainer.num_threads=1"]
+    tool = [sys.executable, str(TOOLS / "bench_learning.py"), "--experiment", "smoke", "--seed", "1",
+            "--results-dir", str(results), "--run-dir", str(run_dir), "--poll-s", "0.2"]
+    path = results / "smoke" / "simsr" / "seed1.json"
+
+    proc = subprocess.Popen([*tool, "--", *overrides], cwd=REPO, start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and proc.poll() is None:
+            meta = json.loads(path.read_text()) if path.exists() else {}
+            if (meta.get("last_eval_frames") or 0) >= 800:
+                break
+            time.sleep(0.2)
+        assert proc.poll() is None, "the run ended before it could be killed"
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    killed = json.loads(path.read_text())
+    assert killed["returncode"] is None and not killed["complete"]
+    assert killed["invocations"] == 1 and killed["wall_time_s"] > 0
+    assert killed["last_eval_frames"] >= 800
+
+    began = time.monotonic()
+    done = subprocess.run([*tool, "--resumed", "--", *overrides], cwd=REPO, capture_output=True,
+                          text=True, timeout=600)
+    resumed_s = time.monotonic() - began
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    final = json.loads(path.read_text())
+    assert final["complete"] and final["returncode"] == 0 and final["invocations"] == 2
+    assert final["started"] == killed["started"]
+    # the killed part's time counted once, however many records the resumed part wrote
+    assert killed["wall_time_s"] < final["wall_time_s"] <= killed["wall_time_s"] + resumed_s
+    frames = [int(r["frames"]) for r in csv.DictReader(open(path.with_suffix(".csv")))]
+    assert frames == [0, 800, 1600, 2400, 3200, 4000]
 
 
 def absolute_paths(value) -> list[str]:

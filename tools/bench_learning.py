@@ -25,7 +25,10 @@ records what an existing run directory holds now (e.g. a run still in progress, 
 launched by hand with ``--run-dir``) without training. SIGINT/SIGTERM/SIGHUP are passed to
 the trainer, which checkpoints and stops; what the run has so far is then recorded. A
 trainer stopped by a signal sent to it alone (not through this tool) is continued from its
-checkpoint (``--max-restarts``, default 20; the sidecar counts the restarts).
+checkpoint (``--max-restarts``, default 20; the sidecar counts the restarts). While the
+trainer runs, the record is rewritten after each new evaluation (``"returncode": null``), so
+a run killed outright (its machine or session gone) keeps its curve and wall time up to its
+last evaluation, and ``--resumed`` adds to them.
 """
 
 from __future__ import annotations
@@ -121,22 +124,33 @@ def summarise(curve: list[dict], total_frames: int) -> dict:
     }
 
 
+def record_path(args, cfg) -> Path:
+    name = result_name(cfg.agent.objective.name, args.variant)
+    return Path(args.results_dir) / args.experiment / name / f"seed{args.seed}.json"
+
+
+def read_record(args, cfg) -> dict:
+    path = record_path(args, cfg)
+    return json.loads(path.read_text()) if path.exists() else {}
+
+
 def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
            returncode: int | None, started: str | None, restarts: int = 0,
-           git: dict | None = None) -> Path:
+           git: dict | None = None, previous: dict | None = None) -> Path:
+    """Write the record; ``previous``: the record as it was when this invocation started (read
+    from disk if not given), which a ``--resumed`` invocation adds its own time to."""
     objective = cfg.agent.objective.name
     run_dir = Path(run_dir) if Path(run_dir).is_absolute() else REPO / run_dir
     git = git or git_info()  # at launch when training, else now
-    out_dir = Path(args.results_dir) / args.experiment / result_name(objective, args.variant)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    meta_path = record_path(args, cfg)
+    meta_path.parent.mkdir(parents=True, exist_ok=True)
     curve_src = run_dir / "eval.csv"
     curve = read_curve(curve_src)
     if curve_src.exists():
-        shutil.copyfile(curve_src, out_dir / f"seed{args.seed}.csv")
+        shutil.copyfile(curve_src, meta_path.with_suffix(".csv"))
     import torch
 
-    meta_path = out_dir / f"seed{args.seed}.json"
-    previous = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    previous = read_record(args, cfg) if previous is None else previous
     meta = {
         "experiment": args.experiment,
         "task": f"{cfg.env.domain}_{cfg.env.task}",
@@ -205,6 +219,8 @@ def main(argv=None) -> int:
                         help="continue a run stopped by a signal this tool did not send, at most "
                              "this many times (0: never)")
     parser.add_argument("--restart-delay-s", type=float, default=60.0)
+    parser.add_argument("--poll-s", type=float, default=30.0,
+                        help="how often to look for a new evaluation to record while training")
     parser.add_argument("overrides", nargs="*", help="Hydra overrides, after `--`")
     args = parser.parse_args(argv)
 
@@ -230,6 +246,7 @@ def main(argv=None) -> int:
 
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
     git_at_launch = git_info()
+    previous = read_record(args, cfg)  # what a --resumed invocation adds to, read once
     started = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     t0 = time.perf_counter()
     state = {"proc": None, "stop": False}
@@ -243,11 +260,24 @@ def main(argv=None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, forward)
 
+    def wait_recording(proc) -> int:
+        """The trainer's exit status; meanwhile, the record after each new evaluation."""
+        eval_csv, seen = run_dir / "eval.csv", None
+        while True:
+            try:
+                return proc.wait(timeout=args.poll_s)
+            except subprocess.TimeoutExpired:
+                stamp = eval_csv.stat().st_mtime_ns if eval_csv.exists() else None
+                if stamp != seen:
+                    seen = stamp
+                    record(args, cfg, run_dir, command, time.perf_counter() - t0 + args.extra_wall_s,
+                           None, started, restarts, git_at_launch, previous)
+
     restarts = 0
     while True:
         print(f"bench_learning: {shlex.join(command)}", flush=True)
         state["proc"] = subprocess.Popen([sys.executable, *command[1:]], cwd=REPO, env=env)
-        returncode = state["proc"].wait()
+        returncode = wait_recording(state["proc"])
         complete = summarise(read_curve(run_dir / "eval.csv"), int(cfg.trainer.total_frames))["complete"]
         # The trainer checkpoints and exits 0 on a SIGTERM/SIGINT of its own; one that this
         # tool did not pass on came from elsewhere: continue the run (exact resume) if allowed.
@@ -261,7 +291,8 @@ def main(argv=None) -> int:
         if state["stop"]:
             break
     wall = time.perf_counter() - t0 + args.extra_wall_s
-    path = record(args, cfg, run_dir, command, wall, returncode, started, restarts, git_at_launch)
+    path = record(args, cfg, run_dir, command, wall, returncode, started, restarts, git_at_launch,
+                  previous)
     meta = json.loads(path.read_text())
     print(f"bench_learning: rc={returncode} wall={wall / 60:.1f} min restarts={restarts} "
           f"final={meta['final_return_mean']} at100k={meta['return_at_100k_mean']} -> {path}", flush=True)
