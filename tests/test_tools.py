@@ -126,6 +126,17 @@ def test_a_run_killed_outright_keeps_its_record_and_a_resumed_one_adds_to_it(tmp
     assert frames == [0, 800, 1600, 2400, 3200, 4000]
 
 
+def test_the_table_names_each_seeds_machine_and_time():
+    table = load_tool("results_table")
+    amd = {"cpu": "AMD EPYC", "cores": 2, "gpu": None}
+    intel = {"cpu": "Intel(R) Xeon(R) Processor", "cores": 2, "gpu": None}
+    runs = [{"seed": s, "machine": m, "wall_time_s": w, "complete": True}
+            for s, m, w in ((1, amd, 15600.0), (2, intel, 23160.0), (3, amd, 6000.0))]
+    assert table.fmt_machines(runs) == "AMD EPYC, 2 cores (seed 1, 3); Intel Xeon, 2 cores (seed 2)"
+    assert table.fmt_machines(runs[:1]) == "AMD EPYC, 2 cores"
+    assert table.fmt_minutes([r["wall_time_s"] for r in runs]) == "260, 386, 100 min"
+
+
 def absolute_paths(value) -> list[str]:
     """Every absolute path in a JSON value: whole strings, command words, ``key=/path`` values."""
     if isinstance(value, dict):

@@ -64,11 +64,25 @@ def mean_se(values: list[float]) -> str:
 
 
 def fmt_minutes(seconds: list[float]) -> str:
+    """Each seed's minutes: seeds of one variant may have run on other machines or threads."""
     if not seconds:
         return "—"
-    if len(seconds) == 1:
-        return f"{seconds[0] / 60:.0f} min"
-    return f"{statistics.mean(seconds) / 60:.0f} min (mean)"
+    return ", ".join(f"{s / 60:.0f}" for s in seconds) + " min"
+
+
+def machine_name(machine: dict) -> str:
+    cpu = re.sub(r"\(R\)|\(TM\)| Processor| CPU", "", machine["cpu"]).strip()
+    return machine.get("gpu") or f"{cpu}, {machine['cores']} cores"
+
+
+def fmt_machines(runs: list[dict]) -> str:
+    """The machine, or each machine with the seeds it ran."""
+    seeds: dict[str, list[str]] = {}
+    for m in runs:
+        seeds.setdefault(machine_name(m["machine"]), []).append(str(m["seed"]))
+    if len(seeds) == 1:
+        return next(iter(seeds))
+    return "; ".join(f"{name} (seed {', '.join(s)})" for name, s in seeds.items())
 
 
 def generic_command(meta: dict) -> str:
@@ -93,8 +107,6 @@ def row(experiment: str, runs: list[dict]) -> dict:
         for m in runs if m.get("final_return_mean") is not None
     )
     walls = [m["wall_time_s"] for m in runs if m.get("wall_time_s") and m.get("complete")]
-    machine = first["machine"]
-    where = machine.get("gpu") or f"{machine['cpu']}, {machine['cores']} cores"
     # every part of a run continued across invocations, oldest first
     parts = [part for m in runs for part in [*(m.get("earlier_parts") or []), m]]
     commits = list(dict.fromkeys(
@@ -114,7 +126,7 @@ def row(experiment: str, runs: list[dict]) -> dict:
         "at_100k": mean_se([m["return_at_100k_mean"] for m in done]),
         "last": finals or "—",
         "wall": fmt_minutes(walls),
-        "machine": where,
+        "machine": fmt_machines(runs),
         "commit": ", ".join(commits),
         "command": generic_command(first),
         "pending": bool(pending),
