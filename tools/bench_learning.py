@@ -268,10 +268,14 @@ def main(argv=None) -> int:
                 return proc.wait(timeout=args.poll_s)
             except subprocess.TimeoutExpired:
                 stamp = eval_csv.stat().st_mtime_ns if eval_csv.exists() else None
-                if stamp != seen:
-                    seen = stamp
+                if stamp == seen:
+                    continue
+                try:
                     record(args, cfg, run_dir, command, time.perf_counter() - t0 + args.extra_wall_s,
                            None, started, restarts, git_at_launch, previous)
+                    seen = stamp
+                except (ValueError, KeyError, OSError) as exc:  # a row read while being written
+                    print(f"bench_learning: record not updated this time ({exc})", flush=True)
 
     restarts = 0
     while True:
