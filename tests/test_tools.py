@@ -112,6 +112,12 @@ def test_a_run_killed_outright_keeps_its_record_and_a_resumed_one_adds_to_it(tmp
     assert killed["invocations"] == 1 and killed["wall_time_s"] > 0
     assert killed["last_eval_frames"] >= 800
 
+    # without --resumed the tool refuses: it would replace the killed part's time with its own
+    again = subprocess.run([*tool, "--", *overrides], cwd=REPO, capture_output=True, text=True,
+                           timeout=300)
+    assert again.returncode == 2 and "--resumed" in again.stderr, again.stderr[-2000:]
+    assert json.loads(path.read_text()) == killed
+
     began = time.monotonic()
     done = subprocess.run([*tool, "--resumed", "--", *overrides], cwd=REPO, capture_output=True,
                           text=True, timeout=600)
@@ -134,7 +140,8 @@ def test_the_table_names_each_seeds_machine_and_time():
             for s, m, w in ((1, amd, 15600.0), (2, intel, 23160.0), (3, amd, 6000.0))]
     assert table.fmt_machines(runs) == "AMD EPYC, 2 cores (seed 1, 3); Intel Xeon, 2 cores (seed 2)"
     assert table.fmt_machines(runs[:1]) == "AMD EPYC, 2 cores"
-    assert table.fmt_minutes([r["wall_time_s"] for r in runs]) == "260, 386, 100 min"
+    assert table.fmt_minutes(runs) == "260 (seed 1), 386 (seed 2), 100 (seed 3) min"
+    assert table.fmt_minutes(runs[:1]) == "260 min"
 
 
 def absolute_paths(value) -> list[str]:

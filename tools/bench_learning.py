@@ -39,7 +39,6 @@ import datetime as dt
 import json
 import os
 import shlex
-import shutil
 import signal
 import subprocess
 import sys
@@ -134,11 +133,20 @@ def read_record(args, cfg) -> dict:
     return json.loads(path.read_text()) if path.exists() else {}
 
 
+def write_atomically(path: Path, text: str) -> None:
+    """A kill mid-write leaves the old file, never half of the new one."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
            returncode: int | None, started: str | None, restarts: int = 0,
-           git: dict | None = None, previous: dict | None = None) -> Path:
+           git: dict | None = None, previous: dict | None = None,
+           machine: dict | None = None) -> Path:
     """Write the record; ``previous``: the record as it was when this invocation started (read
-    from disk if not given), which a ``--resumed`` invocation adds its own time to."""
+    from disk if not given), which a ``--resumed`` invocation adds its own time to;
+    ``machine``: as read at launch (else now)."""
     objective = cfg.agent.objective.name
     run_dir = Path(run_dir) if Path(run_dir).is_absolute() else REPO / run_dir
     git = git or git_info()  # at launch when training, else now
@@ -147,7 +155,7 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
     curve_src = run_dir / "eval.csv"
     curve = read_curve(curve_src)
     if curve_src.exists():
-        shutil.copyfile(curve_src, meta_path.with_suffix(".csv"))
+        write_atomically(meta_path.with_suffix(".csv"), curve_src.read_text())
     import torch
 
     previous = read_record(args, cfg) if previous is None else previous
@@ -169,7 +177,7 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
         "speed": {k: cfg.agent.get(k) for k in ("precision", "channels_last", "compile")},
         "encoder_update": cfg.agent.get("encoder_update"),
         "batch_size": int(cfg.agent.batch_size),
-        "machine": machine_info(cfg.trainer.num_threads),
+        "machine": machine or machine_info(cfg.trainer.num_threads),
         **git,
         # a run continued across invocations (--resumed) ran each part at its own commit
         "earlier_parts": earlier_parts(previous, git) if args.resumed else [],
@@ -192,7 +200,10 @@ def record(args, cfg, run_dir: Path, command: list[str], wall_s: float | None,
                 meta[key] = previous[key]
         if previous.get("command"):  # one written before records held relative paths only
             meta["command"] = repo_relative_command(previous["command"])
-    meta_path.write_text(json.dumps(meta, indent=2) + "\n")
+    for key in ("relabelled", "note"):  # written by hand: kept across re-records
+        if previous.get(key):
+            meta[key] = previous[key]
+    write_atomically(meta_path, json.dumps(meta, indent=2) + "\n")
     return meta_path
 
 
@@ -214,7 +225,8 @@ def main(argv=None) -> int:
                              "the recorded one")
     parser.add_argument("--extra-wall-s", type=float, default=0.0,
                         help="seconds of earlier invocations of this run that were not recorded "
-                             "(e.g. one killed outright), added to the recorded wall time")
+                             "(a run killed outright is recorded up to its last evaluation: "
+                             "only the time after it), added to the recorded wall time")
     parser.add_argument("--max-restarts", type=int, default=20,
                         help="continue a run stopped by a signal this tool did not send, at most "
                              "this many times (0: never)")
@@ -245,8 +257,13 @@ def main(argv=None) -> int:
         return 0
 
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    git_at_launch = git_info()
+    git_at_launch, machine = git_info(), machine_info(cfg.trainer.num_threads)
     previous = read_record(args, cfg)  # what a --resumed invocation adds to, read once
+    if previous and not args.resumed:
+        print(f"bench_learning: error: {repo_path(record_path(args, cfg))} already records this run "
+              f"(to {previous.get('last_eval_frames') or 0:,} frames); continue it with --resumed, "
+              f"or move the record and the run directory away to start over", file=sys.stderr)
+        return 2
     started = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     t0 = time.perf_counter()
     state = {"proc": None, "stop": False}
@@ -272,10 +289,11 @@ def main(argv=None) -> int:
                     continue
                 try:
                     record(args, cfg, run_dir, command, time.perf_counter() - t0 + args.extra_wall_s,
-                           None, started, restarts, git_at_launch, previous)
+                           None, started, restarts, git_at_launch, previous, machine)
                     seen = stamp
-                except (ValueError, KeyError, OSError) as exc:  # a row read while being written
-                    print(f"bench_learning: record not updated this time ({exc})", flush=True)
+                except Exception as exc:  # noqa: BLE001 (e.g. a row read while being written:
+                    # the next poll tries again; the final record is the one that must succeed)
+                    print(f"bench_learning: record not updated this time ({exc!r})", flush=True)
 
     restarts = 0
     while True:
@@ -296,7 +314,7 @@ def main(argv=None) -> int:
             break
     wall = time.perf_counter() - t0 + args.extra_wall_s
     path = record(args, cfg, run_dir, command, wall, returncode, started, restarts, git_at_launch,
-                  previous)
+                  previous, machine)
     meta = json.loads(path.read_text())
     print(f"bench_learning: rc={returncode} wall={wall / 60:.1f} min restarts={restarts} "
           f"final={meta['final_return_mean']} at100k={meta['return_at_100k_mean']} -> {path}", flush=True)

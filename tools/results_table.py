@@ -63,11 +63,13 @@ def mean_se(values: list[float]) -> str:
     return f"{statistics.mean(values):.0f} ± {se:.0f}"
 
 
-def fmt_minutes(seconds: list[float]) -> str:
-    """Each seed's minutes: seeds of one variant may have run on other machines or threads."""
-    if not seconds:
-        return "—"
-    return ", ".join(f"{s / 60:.0f}" for s in seconds) + " min"
+def fmt_minutes(runs: list[dict]) -> str:
+    """Each finished seed's minutes: seeds of one variant may have run on other machines or
+    threads."""
+    done = [m for m in runs if m.get("wall_time_s") and m.get("complete")]
+    if len(done) <= 1:
+        return f"{done[0]['wall_time_s'] / 60:.0f} min" if done else "—"
+    return ", ".join(f"{m['wall_time_s'] / 60:.0f} (seed {m['seed']})" for m in done) + " min"
 
 
 def machine_name(machine: dict) -> str:
@@ -106,7 +108,6 @@ def row(experiment: str, runs: list[dict]) -> dict:
         f"{m['final_return_mean']:.0f} @ {m['last_eval_frames'] // 1000}k"
         for m in runs if m.get("final_return_mean") is not None
     )
-    walls = [m["wall_time_s"] for m in runs if m.get("wall_time_s") and m.get("complete")]
     # every part of a run continued across invocations, oldest first
     parts = [part for m in runs for part in [*(m.get("earlier_parts") or []), m]]
     commits = list(dict.fromkeys(
@@ -125,7 +126,7 @@ def row(experiment: str, runs: list[dict]) -> dict:
         "seeds": seeds,
         "at_100k": mean_se([m["return_at_100k_mean"] for m in done]),
         "last": finals or "—",
-        "wall": fmt_minutes(walls),
+        "wall": fmt_minutes(runs),
         "machine": fmt_machines(runs),
         "commit": ", ".join(commits),
         "command": generic_command(first),
