@@ -19,8 +19,9 @@ root, where the trainer runs: no record names a directory of the machine that ma
         --variant fp32 -- agent.precision=fp32 agent.channels_last=false agent.compile=false
 
 Every benchmark gets its own run directory, ``runs/bench/<experiment>/<objective>[-<variant>]/seed<N>``,
-so a variant never resumes (or overwrites) another's run; re-running the same command
-continues that run from its last checkpoint, as ``simsr.train`` does. ``--record-only``
+so a variant never resumes (or overwrites) another's run; re-running the same command with
+``--resumed`` continues that run from its last checkpoint, as ``simsr.train`` does (without
+it, a command whose run is already recorded is refused). ``--record-only``
 records what an existing run directory holds now (e.g. a run still in progress, or one
 launched by hand with ``--run-dir``) without training. SIGINT/SIGTERM/SIGHUP are passed to
 the trainer, which checkpoints and stops; what the run has so far is then recorded. A
