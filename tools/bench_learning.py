@@ -258,13 +258,13 @@ def main(argv=None) -> int:
         return 0
 
     env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    git_at_launch, machine = git_info(), machine_info(cfg.trainer.num_threads)
     previous = read_record(args, cfg)  # what a --resumed invocation adds to, read once
     if previous and not args.resumed:
         print(f"bench_learning: error: {repo_path(record_path(args, cfg))} already records this run "
               f"(to {previous.get('last_eval_frames') or 0:,} frames); continue it with --resumed, "
               f"or move the record and the run directory away to start over", file=sys.stderr)
         return 2
+    git_at_launch, machine = git_info(), machine_info(cfg.trainer.num_threads)
     started = dt.datetime.now().astimezone().isoformat(timespec="seconds")
     t0 = time.perf_counter()
     state = {"proc": None, "stop": False}
