@@ -38,9 +38,12 @@ from simsr import cli, status
 from simsr.config import CONFIG_DIR, compose
 from simsr.errors import ConfigError, SimSRError
 
-TASKS = ["ball_in_cup_catch", "cartpole_swingup", "cartpole_swingup_sparse", "cheetah_run",
-         "finger_spin", "hopper_hop", "hopper_stand", "pendulum_swingup", "reacher_easy",
-         "walker_run", "walker_stand", "walker_walk"]
+# the paper's default-setting tasks, with the action repeats of its hyperparameter table
+TASKS = {"ball_in_cup_catch": 4, "cartpole_swingup": 8, "cartpole_swingup_sparse": 4,
+         "cheetah_run": 4, "finger_spin": 2, "hopper_hop": 4, "hopper_stand": 4,
+         "pendulum_swingup": 4, "walker_walk": 2}
+# its transfer tasks, and reacher_easy (CURL's and DrQ's, not the paper's): "4 otherwise"
+OTHER_TASKS = {"walker_stand": 4, "walker_run": 4, "reacher_easy": 4}
 OBJECTIVES = ["simsr", "simsr_basic", "none", "curl", "dbc", "mico", "deepmdp"]
 SEEDS = [1, 2, 3, 4, 5]
 NATURAL_TASKS = ["cheetah_run", "hopper_stand", "finger_spin"]
@@ -93,11 +96,21 @@ def test_every_named_sweep_is_tested():
 
 
 def test_sweeps_list_every_objective_and_task():
-    """A new objective in conf/agent/objective/ (or task) belongs in the comparisons."""
+    """A new objective in conf/agent/objective/ belongs in the comparisons; every task has a
+    pixel and a states experiment."""
     assert {p.stem for p in (CONFIG_DIR / "agent" / "objective").glob("*.yaml")} == set(OBJECTIVES)
     assert {p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml")} - {"smoke", "learning_test"} \
-        == set(TASKS)
+        == set(TASKS) | set(OTHER_TASKS)
+    assert {p.stem for p in (CONFIG_DIR / "experiment" / "sac_state").glob("*.yaml")} \
+        == set(TASKS) | set(OTHER_TASKS)
     assert {p.stem for p in (CONFIG_DIR / "experiment" / "natural").glob("*.yaml")} == set(NATURAL_TASKS)
+
+
+@pytest.mark.parametrize("name", sorted({**TASKS, **OTHER_TASKS}))
+def test_experiments_use_the_papers_action_repeat(name):
+    repeat = {**TASKS, **OTHER_TASKS}[name]
+    assert compose([f"experiment={name}"]).env.action_repeat == repeat
+    assert compose([f"experiment=sac_state/{name}"]).env.action_repeat == repeat
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED_DIRS))
@@ -113,7 +126,7 @@ def _jobs_and_dirs(name: str):
 
 
 @pytest.mark.parametrize("name", [
-    pytest.param("default", marks=pytest.mark.slow),  # 420 compositions
+    pytest.param("default", marks=pytest.mark.slow),  # 315 compositions
     pytest.param("natural", marks=pytest.mark.slow),  # 105
     "sac_state", "ablations", "transfer_baselines", "transfer", "smoke"])
 def test_named_sweep_composes_every_job_into_its_own_directory(name):
@@ -149,7 +162,7 @@ def test_transfer_arm_uses_the_source_run_of_its_seed():
         assert cfg.agent.freeze_encoder is True and cfg.agent.objective.name == "none"
         assert cfg.agent.encoder_init == f"{TRANSFER_SOURCE.format(seed=cfg.seed)}/{final}"
     sources = {TRANSFER_SOURCE.format(seed=s) for s in SEEDS}
-    assert sources <= EXPECTED_DIRS["transfer_baselines"] <= EXPECTED_DIRS["default"]
+    assert sources <= EXPECTED_DIRS["transfer_baselines"] and sources <= EXPECTED_DIRS["default"]
 
 
 def test_transfer_sweep_is_refused_before_its_sources_exist(tmp_path, monkeypatch):

@@ -144,6 +144,17 @@ def test_the_table_names_each_seeds_machine_and_time():
     assert table.fmt_minutes(runs[:1]) == "260 min"
 
 
+def test_a_rows_command_reproduces_an_encoder_update_that_was_the_default_then():
+    table = load_tool("results_table")
+    base = "python -m simsr.train experiment=cartpole_swingup seed=1 hydra.run.dir=runs/x/seed1"
+    old = table.generic_command({"command": base, "encoder_update": "summed"})
+    assert old == "python -m simsr.train experiment=cartpole_swingup seed=<N> agent.encoder_update=summed"
+    today = table.generic_command({"command": base, "encoder_update": table.default_encoder_update()})
+    assert today == "python -m simsr.train experiment=cartpole_swingup seed=<N>"
+    given = base + " agent.encoder_update=sequential"
+    assert table.generic_command({"command": given, "encoder_update": "sequential"}).count("encoder_update") == 1
+
+
 def absolute_paths(value) -> list[str]:
     """Every absolute path in a JSON value: whole strings, command words, ``key=/path`` values."""
     if isinstance(value, dict):

@@ -88,8 +88,19 @@ def fmt_machines(runs: list[dict]) -> str:
 
 
 def generic_command(meta: dict) -> str:
+    """The run's command with the seed as ``<N>``, reproducing the run under today's defaults:
+    an encoder update that was the default then (and so not on its command line) is added."""
     command = re.sub(r"(^| )seed=\d+", r"\1seed=<N>", meta["command"])
-    return re.sub(r" hydra\.run\.dir=\S+", "", command)  # the tool picks the run dir
+    command = re.sub(r" hydra\.run\.dir=\S+", "", command)  # the tool picks the run dir
+    update = meta.get("encoder_update")
+    if update and update != default_encoder_update() and "agent.encoder_update=" not in command:
+        command += f" agent.encoder_update={update}"
+    return command
+
+
+def default_encoder_update() -> str:
+    text = (REPO / "conf" / "agent" / "simsr_sac.yaml").read_text()
+    return re.search(r"^encoder_update:\s*(\w+)", text, re.M).group(1)
 
 
 def row(experiment: str, runs: list[dict]) -> dict:

@@ -2,7 +2,7 @@
 domain: cartpole
 task: swingup
 obs_type: pixels          # pixels | states
-action_repeat: 8          # the paper: 2 finger_spin, walker_*; 8 cartpole_*; 4 otherwise
+action_repeat: 8          # the paper: 2 finger_spin, walker_walk; 8 cartpole_swingup; 4 otherwise
 frame_stack: 3
 image_size: 84
 camera_id: null           # null = 0, or 2 for quadruped

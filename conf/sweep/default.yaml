@@ -1,8 +1,9 @@
 # @package _global_
-# The default-setting comparison (the paper's Figure 2 and its appendix's 9 tasks): every task of
-# conf/experiment/ from pixels x every representation objective of conf/agent/objective/ x 5 seeds
-# = 12 x 7 x 5 = 420 runs, into runs/<task>/<objective>/seed<N>/. SAC from the physical state,
-# the figure's eighth line, is +sweep=sac_state.
+# The default-setting comparison (the paper's Figure 2 and its appendix's 9 tasks): those tasks
+# from pixels x every representation objective of conf/agent/objective/ x 5 seeds
+# = 9 x 7 x 5 = 315 runs, into runs/<task>/<objective>/seed<N>/. SAC from the physical state,
+# the figure's eighth line, is +sweep=sac_state. reacher_easy (not in the paper) and
+# walker_stand / walker_run (its transfer tasks) are one key away: experiment=reacher_easy.
 #   python -m simsr.train -m +sweep=default hydra/launcher=slurm trainer.accelerator=gpu
 # The command line replaces a key of this sweep, e.g. +sweep=default experiment=finger_spin,hopper_hop
 # seed=1,2. Every job is a single run's directory: re-running the command continues the
@@ -10,6 +11,6 @@
 hydra:
   sweeper:
     params:
-      experiment: ball_in_cup_catch,cartpole_swingup,cartpole_swingup_sparse,cheetah_run,finger_spin,hopper_hop,hopper_stand,pendulum_swingup,reacher_easy,walker_run,walker_stand,walker_walk
+      experiment: ball_in_cup_catch,cartpole_swingup,cartpole_swingup_sparse,cheetah_run,finger_spin,hopper_hop,hopper_stand,pendulum_swingup,walker_walk
       agent/objective: simsr,simsr_basic,none,curl,dbc,mico,deepmdp
       seed: 1,2,3,4,5
