@@ -41,6 +41,7 @@ def test_tsne_writes_the_embedding_and_the_critics_values(run_dir, report):
     assert (report / "tsne.png").stat().st_size > 0
     assert data["embedding"].shape == (200, 2) and np.isfinite(data["embedding"]).all()
     assert data["values"].shape == (200,) and np.isfinite(data["values"]).all()
+    assert data["rewards"].shape == (200,) and np.isfinite(data["rewards"]).all()
     assert len(np.unique(data["indices"])) == 200  # distinct transitions
     assert data["obs_distance"].shape == data["latent_distance"].shape == (300,)
     assert (data["obs_distance"] >= 0).all()
@@ -51,7 +52,9 @@ def test_tsne_writes_the_embedding_and_the_critics_values(run_dir, report):
     assert str(path) == str(data["checkpoint"]) and path.name == checkpoint.checkpoint_name(2000)
     buffer = ReplayBuffer.from_directory(str(path.parent / checkpoint.REPLAY_DIR),
                                          payload["replay_manifest"])
-    obs = buffer.transitions(data["indices"][:5])["obs"]
+    transitions = buffer.transitions(data["indices"][:5])
+    obs = transitions["obs"]
+    np.testing.assert_array_equal(data["rewards"][:5], transitions["reward"][:, 0])
     with torch.no_grad():
         z = agent.projection(agent.trunk(torch.as_tensor(obs)))
         mu = torch.as_tensor(np.stack([agent.act(o, sample=False) for o in obs]))
@@ -64,16 +67,19 @@ def test_tsne_writes_the_embedding_and_the_critics_values(run_dir, report):
     np.testing.assert_allclose(data["latent_distance"][:3], 1 - cosine, atol=1e-5)
 
 
-def test_the_figure_has_the_two_panels(report):
+@pytest.mark.parametrize("color", ["reward", "value"])
+def test_the_figure_has_the_two_panels(report, color):
     data = np.load(report / "tsne.npz")
-    fig = tsne.figure(data["embedding"], data["values"], data["obs_distance"],
-                      data["latent_distance"], "title")
+    colors = data["rewards"] if color == "reward" else data["values"]
+    fig = tsne.figure(data["embedding"], colors, data["obs_distance"],
+                      data["latent_distance"], "title", color)
     panels = [ax for ax in fig.axes if ax.get_xlabel() and ax.get_label() != "<colorbar>"]
     assert [(ax.get_xlabel(), ax.get_ylabel()) for ax in panels] == [
         ("t-SNE 1", "t-SNE 2"), ("observation distance (L2)", "latent distance (1 - cos)")]
-    assert len(fig.axes) == 3  # and the colorbar of V
+    assert len(fig.axes) == 3  # and the colorbar
     colorbar = next(ax for ax in fig.axes if ax not in panels)
-    assert colorbar.get_ylabel().startswith("V(s)")
+    assert colorbar.get_ylabel().startswith("reward" if color == "reward" else "V(s)")
+    np.testing.assert_array_equal(panels[0].collections[0].get_array(), colors)
     assert "Spearman rho = " in panels[1].get_title()
     assert len(panels[0].collections[0].get_offsets()) == 200
 

@@ -11,8 +11,9 @@ import torch
 
 
 def random_crop(images: torch.Tensor, size: int) -> torch.Tensor:
-    """An independent uniformly random ``size`` x ``size`` window of each image (CURL: offsets
-    0..H-size), drawn from torch's global RNG on the images' device."""
+    """An independent uniformly random ``size`` x ``size`` window of each image (offsets
+    0..H-size, every window; CURL's code stops at H-size-1), drawn from torch's global RNG
+    on the images' device."""
     batch, _, height, width = images.shape
     top = torch.randint(0, height - size + 1, (batch,), device=images.device)
     left = torch.randint(0, width - size + 1, (batch,), device=images.device)

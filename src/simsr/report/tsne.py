@@ -1,11 +1,13 @@
-"""A checkpoint's latent space: a t-SNE map coloured by value, and latent against raw distances.
+"""A checkpoint's latent space: a t-SNE map coloured by reward or value, and latent against raw
+distances.
 
     python -m simsr.report tsne runs/.../seed1 --out reports/tsne
 
 Samples transitions from the checkpoint's replay save, encodes their observations with the
 online encoder as the critic sees them, and values each state with the critic at the policy's
 mean action, V(s) = min(Q1, Q2)(z, mu(s)). Panel (a) is the t-SNE embedding of the latents
-coloured by V; panel (b) plots, for random pairs, the raw observation distance against the
+coloured by each transition's reward (``--color reward``, the paper's t-SNE figure) or by V
+(``--color value``); panel (b) plots, for random pairs, the raw observation distance against the
 latent cosine distance 1 - cos(z_i, z_j) (SimSR's), with their Spearman rank correlation.
 Writes ``tsne.png`` and ``tsne.npz`` into ``--out``.
 """
@@ -32,6 +34,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--perplexity", type=float, default=30.0)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--pairs", type=int, default=2000, help="random pairs in the distance panel")
+    p.add_argument("--color", choices=("reward", "value"), default="reward",
+                   help="panel (a)'s colour: the transition's reward (the paper's) or V(s)")
     args = p.parse_args(argv)
     for name, low in (("samples", 5), ("pairs", 1)):
         if getattr(args, name) < low:
@@ -41,12 +45,13 @@ def parse(argv: list[str]) -> argparse.Namespace:
     return args
 
 
-def sample_observations(buffer, count: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """(logical times, observations) of ``count`` distinct transitions, drawn uniformly.
-    Without replacement, unlike ``buffer.sample``: a repeated state would be a t-SNE point
-    twice and a pair at distance zero."""
+def sample_observations(buffer, count: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(logical times, observations, rewards) of ``count`` distinct transitions, drawn
+    uniformly. Without replacement, unlike ``buffer.sample``: a repeated state would be a
+    t-SNE point twice and a pair at distance zero. The reward is the one the replay stores:
+    the sum over the action repeat that followed the observation."""
     times, batch = buffer.sample_distinct(count, seed)
-    return times, batch["obs"]
+    return times, batch["obs"], batch["reward"][:, 0]
 
 
 def encode(agent, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -95,15 +100,19 @@ def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
                 random_state=seed).fit_transform(latents)
 
 
-def figure(embedding, values, obs_distance, latent_distance, title: str):
-    """The two-panel Figure: (a) the embedding coloured by V, (b) latent against raw distance."""
+COLOR_LABELS = {"reward": "reward r(s, a)", "value": "V(s) = min Q(z, mu(s))"}
+
+
+def figure(embedding, colors, obs_distance, latent_distance, title: str, color: str = "reward"):
+    """The two-panel Figure: (a) the embedding coloured by ``colors`` (rewards or values, as
+    ``color`` says), (b) latent against raw distance."""
     from matplotlib.figure import Figure  # noqa: PLC0415
     from scipy.stats import spearmanr  # noqa: PLC0415
 
     fig = Figure(figsize=(11, 4.8), layout="constrained")
     left, right = fig.subplots(1, 2)
-    points = left.scatter(embedding[:, 0], embedding[:, 1], c=values, cmap="viridis", s=8)
-    fig.colorbar(points, ax=left, label="V(s) = min Q(z, mu(s))")
+    points = left.scatter(embedding[:, 0], embedding[:, 1], c=colors, cmap="viridis", s=8)
+    fig.colorbar(points, ax=left, label=COLOR_LABELS[color])
     left.set(title="(a) t-SNE of the latents", xlabel="t-SNE 1", ylabel="t-SNE 2")
     rho = spearmanr(obs_distance, latent_distance).statistic
     right.scatter(obs_distance, latent_distance, s=4, alpha=0.4)
@@ -132,7 +141,7 @@ def main(argv: list[str]) -> int:
               f"t-SNE needs at least 5", file=sys.stderr)
         return 2
 
-    indices, obs = sample_observations(buffer, args.samples, args.seed)
+    indices, obs, rewards = sample_observations(buffer, args.samples, args.seed)
     views, latents, values = encode(agent, obs)
     embedding = embed(latents, args.perplexity, args.seed)
     pair_i, pair_j, obs_distance, latent_distance = pair_distances(views, latents, args.pairs, args.seed)
@@ -142,8 +151,9 @@ def main(argv: list[str]) -> int:
 
     args.out.mkdir(parents=True, exist_ok=True)
     png, npz = args.out / "tsne.png", args.out / "tsne.npz"
-    figure(embedding, values, obs_distance, latent_distance, title).savefig(png, dpi=150)
-    np.savez(npz, embedding=embedding, values=values, latents=latents, indices=indices,
+    colors = rewards if args.color == "reward" else values
+    figure(embedding, colors, obs_distance, latent_distance, title, args.color).savefig(png, dpi=150)
+    np.savez(npz, embedding=embedding, values=values, rewards=rewards, latents=latents, indices=indices,
              pair_i=pair_i, pair_j=pair_j, obs_distance=obs_distance,
              latent_distance=latent_distance, checkpoint=str(path))
     print(png)
