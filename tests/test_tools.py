@@ -40,6 +40,28 @@ def test_a_resumed_run_keeps_the_commit_of_each_earlier_part():
     assert earlier_parts(after_part2, part3) == [part1, {**part2, "last_eval_frames": 60000}]
 
 
+def test_a_record_being_written_does_not_make_the_next_run_dirty(tmp_path):
+    """One benchmark's record, rewritten while the next starts, is not a change to the code."""
+    from simsr.provenance import git_info
+
+    def git(*args):
+        subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args], cwd=tmp_path,
+                       check=True, capture_output=True)
+
+    record = tmp_path / "benchmarks" / "results" / "seed1.csv"
+    record.parent.mkdir(parents=True)
+    record.write_text("frames\n")
+    (tmp_path / "train.py").write_text("x = 1\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "c")
+    record.write_text("frames\n0\n")
+    assert git_info(tmp_path)["dirty"] is False
+    (tmp_path / "train.py").write_text("x = 2\n")
+    assert git_info(tmp_path) | {"commit": None} == {
+        "commit": None, "dirty": True, "dirty_files": ["train.py"]}
+
+
 def test_a_first_part_has_no_earlier_parts():
     earlier_parts = load_tool("bench_learning").earlier_parts
     assert earlier_parts({}, {"commit": "aaa", "dirty": False, "dirty_files": []}) == []

@@ -53,8 +53,13 @@ def machine_info(num_threads: int | None) -> dict:
     return info
 
 
+# outputs, not inputs, of a run: a benchmark writes its record there while another may start
+NOT_INPUTS = ("benchmarks/results",)
+
+
 def git_info(repo: Path = REPO) -> dict:
-    """The checkout's commit and whether tracked files had local changes (None outside git)."""
+    """The checkout's commit and whether tracked files had local changes (None outside git);
+    changes under ``NOT_INPUTS`` do not count."""
     def git(*args: str) -> str | None:
         try:
             out = subprocess.run(["git", *args], cwd=repo, capture_output=True, text=True,
@@ -63,7 +68,8 @@ def git_info(repo: Path = REPO) -> dict:
             return None
         return out.stdout.strip()
 
-    status = git("status", "--porcelain", "--untracked-files=no")
+    status = git("status", "--porcelain", "--untracked-files=no", "--", ".",
+                 *(f":(exclude){path}" for path in NOT_INPUTS))
     return {
         "commit": git("rev-parse", "HEAD"),
         "dirty": bool(status) if status is not None else None,
