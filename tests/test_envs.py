@@ -17,7 +17,8 @@ from conftest import env_kwargs
 from simsr.envs import QUALITY_SETTINGS, DMCEnv, TASKS, make_env
 from simsr.errors import CheckpointError, ConfigError, RenderingError
 
-PAPER_TASKS = [
+# the paper's tasks, reacher_easy (CURL's and DrQ's) and quadruped_walk (camera 2)
+SUITE_TASKS = [
     "ball_in_cup_catch", "cartpole_swingup", "cartpole_swingup_sparse", "cheetah_run",
     "finger_spin", "hopper_hop", "hopper_stand", "pendulum_swingup", "walker_walk",
     "walker_stand", "walker_run", "reacher_easy", "quadruped_walk",
@@ -52,12 +53,12 @@ def test_tasks_are_dm_control_all_tasks():
 
     assert TASKS == tuple(tuple(t) for t in suite.ALL_TASKS)
     names = {f"{d}_{t}" for d, t in TASKS}
-    assert set(PAPER_TASKS) <= names
+    assert set(SUITE_TASKS) <= names
 
 
 # -- every paper task: loads, steps, renders, action bounds ----------------------------------
 
-@pytest.mark.parametrize("name", PAPER_TASKS)
+@pytest.mark.parametrize("name", SUITE_TASKS)
 def test_paper_task_pixels(name):
     domain, task = split(name)
     with make_env(**env_kwargs(domain=domain, task=task, seed=0, obs_type="pixels",

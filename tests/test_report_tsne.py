@@ -131,3 +131,25 @@ def test_bad_input_is_one_line_and_exit_2(run_dir, tmp_path, capsys):
         assert err.startswith("simsr.report: error: ") and says in err, err
         assert "\n" not in err
         assert not out.exists()
+    with pytest.raises(SystemExit) as exit_info:  # argparse's own refusal of a bad choice
+        tsne.main([str(run_dir), "--out", str(out), "--color", "bogus"])
+    assert exit_info.value.code == 2 and "invalid choice: 'bogus'" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("color", ["reward", "value"])
+def test_color_picks_what_panel_a_shows(run_dir, tmp_path, monkeypatch, color):
+    drawn = {}
+    real_figure = tsne.figure
+
+    def recording_figure(embedding, colors, *rest):
+        drawn["colors"], drawn["label"] = colors, rest[-1]
+        return real_figure(embedding, colors, *rest)
+
+    monkeypatch.setattr(tsne, "figure", recording_figure)
+    out = tmp_path / "out"
+    assert tsne.main([str(run_dir), "--out", str(out), "--samples", "50", "--pairs", "20",
+                      "--color", color]) == 0
+    data = np.load(out / "tsne.npz")
+    assert drawn["label"] == color
+    np.testing.assert_array_equal(drawn["colors"], data["rewards" if color == "reward" else "values"])

@@ -168,8 +168,9 @@ def test_the_table_names_each_seeds_machine_and_time():
 
 def test_a_rows_command_reproduces_an_encoder_update_that_was_the_default_then():
     table = load_tool("results_table")
+    assert table.default_encoder_update() == compose([]).agent.encoder_update
     base = "python -m simsr.train experiment=cartpole_swingup seed=1 hydra.run.dir=runs/x/seed1"
-    old = table.generic_command({"command": base, "encoder_update": "summed"})
+    old = table.generic_command({"command": base, "encoder_update": "summed"})  # not today's default
     assert old == "python -m simsr.train experiment=cartpole_swingup seed=<N> agent.encoder_update=summed"
     today = table.generic_command({"command": base, "encoder_update": table.default_encoder_update()})
     assert today == "python -m simsr.train experiment=cartpole_swingup seed=<N>"

@@ -1,7 +1,8 @@
 """Environment throughput: agent steps per second for each render quality, and pixel fidelity.
 
-For each task, at the paper's action repeat (2 for finger_spin and walker_*, 8 for
-cartpole_*, 4 otherwise) and 84x84 pixels, steps a uniformly random policy through
+For each task, at its experiment's action repeat (``conf/experiment/<task>.yaml``: the paper's
+table, 2 for finger_spin and walker_walk, 8 for cartpole_swingup, 4 otherwise; 4 for a task
+with no experiment) and 84x84 pixels, steps a uniformly random policy through
 ``make_env`` (resets included) and reports agent steps/s for each render quality, plus
 state observations (physics only, no rendering) for reference. Then it steps each quality
 in lockstep with ``standard`` (DMC's own ``physics.render``) from the same seed and reports
@@ -26,11 +27,9 @@ import numpy as np
 from omegaconf import OmegaConf
 
 import simsr  # noqa: F401  (MUJOCO_GL=egl unless set)
-from simsr.config import compose
+from simsr.config import CONFIG_DIR, compose
 from simsr.envs import RENDER_QUALITIES, TASKS, make_env
 
-PAPER_ACTION_REPEAT = {"finger_spin": 2, "walker_walk": 2, "walker_stand": 2, "walker_run": 2,
-                       "cartpole_swingup": 8, "cartpole_swingup_sparse": 8}
 DEFAULT_TASKS = "cartpole_swingup,finger_spin,walker_walk,cheetah_run"
 
 
@@ -54,9 +53,9 @@ def build_env(name: str, **overrides):
 
 
 def paper_repeat(name: str) -> int:
-    if name.startswith("cartpole_"):
-        return 8
-    return PAPER_ACTION_REPEAT.get(name, 4)
+    if (CONFIG_DIR / "experiment" / f"{name}.yaml").is_file():
+        return int(compose([f"experiment={name}"]).env.action_repeat)
+    return 4  # the paper's "otherwise"
 
 
 def steps_per_second(name, repeat, obs_type, quality, steps, image_size, warmup=5, **extra):
