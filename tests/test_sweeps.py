@@ -44,6 +44,7 @@ TASKS = {"ball_in_cup_catch": 4, "cartpole_swingup": 8, "cartpole_swingup_sparse
          "pendulum_swingup": 4, "walker_walk": 2}
 # its transfer tasks, and reacher_easy (CURL's and DrQ's, not the paper's): "4 otherwise"
 OTHER_TASKS = {"walker_stand": 4, "walker_run": 4, "reacher_easy": 4}
+ALL_TASKS = {**TASKS, **OTHER_TASKS}
 OBJECTIVES = ["simsr", "simsr_basic", "none", "curl", "dbc", "mico", "deepmdp"]
 SEEDS = [1, 2, 3, 4, 5]
 NATURAL_TASKS = ["cheetah_run", "hopper_stand", "finger_spin"]
@@ -100,15 +101,15 @@ def test_sweeps_list_every_objective_and_task():
     pixel and a states experiment."""
     assert {p.stem for p in (CONFIG_DIR / "agent" / "objective").glob("*.yaml")} == set(OBJECTIVES)
     assert {p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml")} - {"smoke", "learning_test"} \
-        == set(TASKS) | set(OTHER_TASKS)
+        == set(ALL_TASKS)
     assert {p.stem for p in (CONFIG_DIR / "experiment" / "sac_state").glob("*.yaml")} \
-        == set(TASKS) | set(OTHER_TASKS)
+        == set(ALL_TASKS)
     assert {p.stem for p in (CONFIG_DIR / "experiment" / "natural").glob("*.yaml")} == set(NATURAL_TASKS)
 
 
-@pytest.mark.parametrize("name", sorted({**TASKS, **OTHER_TASKS}))
+@pytest.mark.parametrize("name", sorted(ALL_TASKS))
 def test_experiments_use_the_papers_action_repeat(name):
-    repeat = {**TASKS, **OTHER_TASKS}[name]
+    repeat = ALL_TASKS[name]
     assert compose([f"experiment={name}"]).env.action_repeat == repeat
     assert compose([f"experiment=sac_state/{name}"]).env.action_repeat == repeat
 

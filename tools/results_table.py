@@ -18,6 +18,7 @@ out of the 100k statistics, and marked.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import re
 import statistics
@@ -98,9 +99,11 @@ def generic_command(meta: dict) -> str:
     return command
 
 
+@functools.cache
 def default_encoder_update() -> str:
-    text = (REPO / "conf" / "agent" / "simsr_sac.yaml").read_text()
-    return re.search(r"^encoder_update:\s*(\w+)", text, re.M).group(1)
+    from simsr.config import compose  # noqa: PLC0415
+
+    return str(compose([]).agent.encoder_update.value)
 
 
 def row(experiment: str, runs: list[dict]) -> dict:
