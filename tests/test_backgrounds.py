@@ -171,16 +171,13 @@ def test_background_is_skybox_and_world_planes_only():
     np.testing.assert_array_equal(background_mask(seg, lut), [[True, True, False, False]])
 
 
-def test_none_is_todays_pixels():
-    kwargs = env_kwargs(domain="cartpole", task="swingup", seed=2, image_size=SIZE)
-    assert kwargs["background"] == "none"
-    old = {k: v for k, v in kwargs.items() if not k.startswith("background")}
-    a, b = make_env(**kwargs), make_env(**old)  # callers that predate the keys still work
-    np.testing.assert_array_equal(a.reset(), b.reset())
-    assert a._background is None and a.background_info() is None
-    assert "background" not in a.state_dict()
-    a.close()
-    b.close()
+def test_none_adds_nothing():
+    env = make_env(**env_kwargs(domain="cartpole", task="swingup", seed=2, image_size=SIZE))
+    assert env.background == "none"  # the default config's
+    env.reset()
+    assert env._background is None and env.background_info() is None
+    assert "background" not in env.state_dict()
+    env.close()
 
 
 # -- determinism and exact resume ------------------------------------------------------------

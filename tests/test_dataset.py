@@ -11,6 +11,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import simsr  # noqa: F401  (sets MUJOCO_GL=egl unless the user chose one)
+from conftest import env_kwargs
 from simsr.data import ReplayBuffer, ReplayDataset
 from simsr.errors import ConfigError
 
@@ -25,9 +26,9 @@ def add_episode(buf, steps, reward, frame_value=0):
 def test_real_pixel_batches_have_the_agreed_types():
     from simsr.envs import make_env
 
-    env = make_env(domain="cartpole", task="swingup", seed=1, obs_type="pixels",
-                   action_repeat=50, frame_stack=3, image_size=16, camera_id=None,
-                   render_quality="fast")
+    env = make_env(**env_kwargs(domain="cartpole", task="swingup", seed=1, obs_type="pixels",
+                                action_repeat=50, frame_stack=3, image_size=16, camera_id=None,
+                                render_quality="fast"))
     buf = ReplayBuffer(capacity=100, frame_shape=env.frame_shape, frame_stack=env.frame_stack,
                        action_dim=env.action_dim)
     buf.add_first(env.reset())

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 import simsr  # noqa: F401  (sets MUJOCO_GL=egl unless the user chose one)
+from conftest import env_kwargs
 from simsr.data import ReplayBuffer, storage
 from simsr.errors import CheckpointError
 
@@ -109,9 +110,9 @@ EPISODES = [1, None, 2, 5, 3, 13, None, 1, 7, 4, None, 2, 9]
 def test_every_transition_is_exactly_what_the_env_emitted(obs_type, tmp_path):
     from simsr.envs import make_env
 
-    env = make_env(domain="cartpole", task="swingup", seed=3, obs_type=obs_type,
-                   action_repeat=50, frame_stack=3, image_size=16, camera_id=None,
-                   render_quality="fast")
+    env = make_env(**env_kwargs(domain="cartpole", task="swingup", seed=3, obs_type=obs_type,
+                                action_repeat=50, frame_stack=3, image_size=16, camera_id=None,
+                                render_quality="fast"))
     capacity = 37  # prime: the ring wraps at a different episode phase each time
     buf = ReplayBuffer(capacity=capacity, frame_shape=env.frame_shape,
                        frame_dtype=env.obs_dtype, frame_stack=env.frame_stack,

@@ -52,8 +52,8 @@ class DMCEnv:
 
     def __init__(self, domain: str, task: str, seed: int, obs_type: str, action_repeat: int,
                  frame_stack: int, image_size: int, camera_id: int | None, render_quality: str,
-                 background: str = "none", background_source: str | None = None,
-                 background_eval_source: str | None = None, background_grayscale: bool = True,
+                 background: str, background_source: str | None,
+                 background_eval_source: str | None, background_grayscale: bool,
                  split: str = "train"):
         suite = import_suite()
         check_task(domain, task)
@@ -329,8 +329,8 @@ class DMCEnv:
 
 def make_env(*, domain: str, task: str, seed: int, obs_type: str, action_repeat: int,
              frame_stack: int, image_size: int, camera_id: int | None,
-             render_quality: str, background: str = "none", background_source: str | None = None,
-             background_eval_source: str | None = None, background_grayscale: bool = True,
+             render_quality: str, background: str, background_source: str | None,
+             background_eval_source: str | None, background_grayscale: bool,
              split: str = "train") -> DMCEnv:
     """A :class:`DMCEnv` from the ``env`` config group's values (``conf/env/dmc.yaml``; their
     types and ranges are checked by ``simsr.config``) and a seed. ``split`` ("train" or
