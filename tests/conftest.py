@@ -31,6 +31,29 @@ def env_kwargs(**overrides) -> dict:
     return {**values, **overrides}
 
 
+@functools.lru_cache(maxsize=None)
+def _objective_values(name: str) -> tuple[tuple[str, object], ...]:
+    node = compose([f"agent/objective={name}"]).agent.objective
+    return tuple(OmegaConf.to_container(node, resolve=True, enum_to_str=True).items())
+
+
+def objective(name: str, latent_dim: int, action_dim: int, gamma: float, **overrides):
+    """The objective ``conf/agent/objective/<name>.yaml`` builds (the default config's values),
+    with ``overrides`` in place of some of them."""
+    from simsr.objectives import make_objective  # noqa: PLC0415
+
+    values = dict(_objective_values(name))
+    unknown = set(overrides) - set(values)
+    if unknown:
+        raise TypeError(f"objective({name!r}): not one of its keys: {', '.join(sorted(unknown))}")
+    return make_objective(OmegaConf.create({**values, **overrides}), latent_dim, action_dim, gamma)
+
+
+def objective_options(name: str) -> dict:
+    """The keyword arguments ``conf/agent/objective/<name>.yaml`` gives its class."""
+    return {k: v for k, v in _objective_values(name) if k not in ("_target_", "name")}
+
+
 @pytest.fixture
 def smoke_cfg():
     return compose(["experiment=smoke"])

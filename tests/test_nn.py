@@ -12,6 +12,12 @@ from simsr.nn import Actor, ConvTrunk, Critic, DynamicsEnsemble, Projection, Sta
 from simsr.nn.encoder import min_image_size
 from simsr.nn.utils import weight_init
 
+SIMSR_HEAD = dict(hidden_dim=0, normalize=True, layer_norm=False, tanh=False)  # conf/agent/simsr_sac.yaml
+ACTOR = dict(log_std_min=-10.0, log_std_max=2.0, projection_hidden_dim=0, normalize=True,
+             layer_norm=False, tanh=False)
+ENSEMBLE = dict(num_hidden_layers=2, log_std_min=math.log(1e-4), log_std_max=math.log(10.0),
+                shared_trunk=False)
+
 
 # ---------------------------------------------------------------- encoder
 def test_conv_trunk_84x84_repr_dim():
@@ -65,10 +71,10 @@ def test_state_trunk():
 def test_projection_normalisation():
     h = torch.randn(6, 20) * 10
     for hidden in (0, 32):
-        z = Projection(20, 7, hidden_dim=hidden)(h)
+        z = Projection(20, 7, **{**SIMSR_HEAD, "hidden_dim": hidden})(h)
         assert z.shape == (6, 7)
         torch.testing.assert_close(z.norm(dim=1), torch.ones(6))
-    raw = Projection(20, 7, normalize=False)(h).norm(dim=1)
+    raw = Projection(20, 7, **{**SIMSR_HEAD, "normalize": False})(h).norm(dim=1)
     assert (raw - 1).abs().max() > 0.1
 
 
@@ -82,7 +88,7 @@ def test_linear_init_orthogonal():
 # ---------------------------------------------------------------- actor / critic
 def test_actor_log_prob_matches_torch_distributions():
     torch.manual_seed(0)
-    actor = Actor(repr_dim=12, action_dim=3, latent_dim=6, hidden_dim=16).double()
+    actor = Actor(repr_dim=12, action_dim=3, latent_dim=6, hidden_dim=16, **ACTOR).double()
     h = torch.randn(64, 12, dtype=torch.float64)
     torch.manual_seed(1)
     action, log_prob, mean_action = actor(h)
@@ -117,7 +123,7 @@ def test_actor_log_prob_single_hand_value():
 
 def test_actor_deterministic_and_saturated():
     torch.manual_seed(0)
-    actor = Actor(12, 2, latent_dim=6, hidden_dim=16)
+    actor = Actor(12, 2, latent_dim=6, hidden_dim=16, **ACTOR)
     h = torch.randn(5, 12)
     action, log_prob, mean_action = actor(h, sample=False)
     assert log_prob is None
@@ -132,7 +138,7 @@ def test_actor_deterministic_and_saturated():
 
 
 def test_actor_has_own_projection():
-    actor = Actor(12, 2, latent_dim=6, hidden_dim=16)
+    actor = Actor(12, 2, latent_dim=6, hidden_dim=16, **ACTOR)
     assert isinstance(actor.projection, Projection) and actor.projection.net.in_features == 12
 
 
@@ -170,7 +176,7 @@ def _manual_member(ens, k, z, a):
 def test_ensemble_forward_equals_member_loop(shared_trunk):
     torch.manual_seed(0)
     ens = DynamicsEnsemble(latent_dim=4, action_dim=2, num_members=3, hidden_dim=8,
-                           num_hidden_layers=2, shared_trunk=shared_trunk)
+                           **{**ENSEMBLE, "shared_trunk": shared_trunk})
     z, a = torch.randn(5, 4), torch.rand(5, 2)
     mu, log_std = ens(z, a)
     assert mu.shape == log_std.shape == (3, 5, 4)
@@ -186,7 +192,7 @@ def test_ensemble_forward_equals_member_loop(shared_trunk):
 
 def test_ensemble_sample_is_member_mu_plus_sigma_eps():
     torch.manual_seed(0)
-    ens = DynamicsEnsemble(4, 2, num_members=3, hidden_dim=8)
+    ens = DynamicsEnsemble(4, 2, num_members=3, hidden_dim=8, **ENSEMBLE)
     z, a = torch.randn(5, 4), torch.rand(5, 2)
     torch.manual_seed(7)
     s = ens.sample(z, a, member=2)
@@ -199,7 +205,7 @@ def test_ensemble_sample_is_member_mu_plus_sigma_eps():
 
 
 def test_ensemble_is_one_module_with_batched_weights():
-    ens = DynamicsEnsemble(50, 6, num_members=5, hidden_dim=32)
+    ens = DynamicsEnsemble(50, 6, num_members=5, hidden_dim=32, **ENSEMBLE)
     shapes = [tuple(p.shape) for p in ens.net.weights]
     assert shapes == [(10, 56, 32), (10, 32, 32), (10, 32, 50)]
     assert len(list(ens.parameters())) == 6
@@ -223,6 +229,6 @@ def test_soft_update_math():
 
 
 def test_normalize_zero_vector_is_finite():
-    z = Projection(4, 3)(torch.zeros(2, 4))  # zero bias + zero input -> zero vector
+    z = Projection(4, 3, **SIMSR_HEAD)(torch.zeros(2, 4))  # zero bias + zero input -> zero vector
     assert torch.isfinite(z).all()
     assert F.normalize(torch.zeros(1, 3), dim=1).abs().sum() == 0

@@ -5,17 +5,16 @@ import math
 import numpy as np
 import torch
 
-from conftest import compose
+from conftest import compose, objective
 from simsr.agent import SimSRAgent
 from simsr.objectives import Latents
-from simsr.objectives.curl import CURL
 from simsr.testing import fit_updates, random_batch
 
 CURL_SMOKE = ["experiment=smoke", "agent/objective=curl", "env.image_size=40", "agent.crop_size=32"]
 
 
 def test_infonce_equals_the_hand_computed_value():
-    curl = CURL(latent_dim=2, action_dim=1, gamma=0.99)
+    curl = objective("curl", 2, 1, 0.99)
     with torch.no_grad():
         curl.W.copy_(torch.tensor([[1.0, 0.5], [0.0, 2.0]]))
     q = torch.tensor([[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]], dtype=torch.float64)

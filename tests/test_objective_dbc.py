@@ -25,6 +25,7 @@ import pytest
 import torch
 from torch import nn
 
+from conftest import objective, objective_options
 from simsr.agent import SimSRAgent
 from simsr.config import check, compose
 from simsr.errors import ConfigError
@@ -118,7 +119,7 @@ class _SumReward(nn.Module):
 
 
 def _stubbed(distance="l1", dtype=torch.float64, **options):
-    obj = DBC(2, 1, GAMMA, distance=distance, hidden_dim=4, **options)
+    obj = objective("dbc", 2, 1, GAMMA, distance=distance, hidden_dim=4, **options)
     obj.transition = _FixedTransition(_t(MU).to(dtype), _t(SIGMA).to(dtype))
     obj.reward_model = _SumReward()
     obj.draw_permutation = lambda n, device: torch.tensor(PERM, device=device)
@@ -182,7 +183,7 @@ def test_real_models_match_loops_row_by_row():
     """Unstubbed models (K = 2): the loss equals the loops on the models' outputs taken one
     sample at a time (batching, the permutation and member selection checked)."""
     torch.manual_seed(0)
-    obj = DBC(3, 2, 0.9, num_members=2, hidden_dim=8).double()
+    obj = objective("dbc", 3, 2, 0.9, num_members=2, hidden_dim=8).double()
     z, z_next = torch.randn(5, 3).double(), torch.randn(5, 3).double()
     batch = {"action": torch.rand(5, 2).double(), "reward": torch.rand(5, 1).double(), "discount": torch.ones(5, 1)}
     perm, eps = [3, 0, 4, 1, 2], torch.randn(5, 3).double()
@@ -211,7 +212,7 @@ def test_real_models_match_loops_row_by_row():
 def test_random_draws_come_from_torchs_global_generator_in_order():
     """Per call: the permutation (CPU generator), the member (only when K > 1), the noise."""
     torch.manual_seed(0)
-    obj = DBC(3, 2, 0.9, num_members=3, hidden_dim=8).double()
+    obj = objective("dbc", 3, 2, 0.9, num_members=3, hidden_dim=8).double()
     z = torch.randn(6, 3).double()
     batch = {"action": torch.rand(6, 2).double(), "reward": torch.rand(6, 1).double(), "discount": torch.ones(6, 1)}
     members = set()
@@ -271,7 +272,7 @@ def test_each_term_trains_what_it_should():
     reaches = {"bisim": (True, False, False), "nll": (True, True, False), "reward": (True, True, True)}
     for term, (wb, wt, wr) in weights.items():
         torch.manual_seed(0)
-        obj = DBC(3, 2, 0.9, bisim_weight=wb, transition_weight=wt, reward_weight=wr, hidden_dim=8).double()
+        obj = objective("dbc", 3, 2, 0.9, bisim_weight=wb, transition_weight=wt, reward_weight=wr, hidden_dim=8).double()
         z = torch.randn(6, 3, dtype=torch.float64, requires_grad=True)
         z_next = torch.randn(6, 3, dtype=torch.float64, requires_grad=True)
         batch = {"action": torch.rand(6, 2).double(), "reward": torch.rand(6, 1).double(), "discount": torch.ones(6, 1)}
@@ -319,11 +320,11 @@ def test_bad_options_are_one_line_errors():
     with pytest.raises(ConfigError, match=r"agent\.objective\.sigma_min must be a number > 0.0"):
         check(compose(["agent/objective=dbc", "agent.objective.sigma_min=0.0"]))
     with pytest.raises(ValueError, match="sigma_min must be in"):
-        DBC(2, 1, 0.9, sigma_min=2.0, sigma_max=1.0)
+        DBC(2, 1, 0.9, **{**objective_options("dbc"), "sigma_min": 2.0, "sigma_max": 1.0})
     with pytest.raises(ValueError, match="distance must be one of l1, smooth_l1_per_dim"):
-        DBC(2, 1, 0.9, distance="l2")
+        DBC(2, 1, 0.9, **{**objective_options("dbc"), "distance": "l2"})
     with pytest.raises(ValueError, match="z_next"):
-        DBC(2, 1, 0.9)(Latents(z=torch.zeros(3, 2)), {"action": torch.zeros(3, 1), "reward": torch.zeros(3, 1)})
+        objective("dbc", 2, 1, 0.9)(Latents(z=torch.zeros(3, 2)), {"action": torch.zeros(3, 1), "reward": torch.zeros(3, 1)})
 
 
 # ----------------------------------------------------------------------------- one real update

@@ -16,6 +16,7 @@ import math
 import pytest
 import torch
 
+from conftest import objective
 from simsr.agent import SimSRAgent
 from simsr.cli import preflight_command_line
 from simsr.config import check, compose
@@ -53,7 +54,7 @@ def _batch():
 
 
 def _stubbed(probabilistic=False, **options):
-    obj = DeepMDP(latent_dim=2, action_dim=1, gamma=0.99, hidden_dim=4, probabilistic=probabilistic, **options)
+    obj = objective("deepmdp", 2, 1, 0.99, hidden_dim=4, probabilistic=probabilistic, **options)
     obj.transition = _Fixed(MU, SIGMA if probabilistic else None)
     obj.reward = _Fixed(R_HAT)
     return obj
@@ -100,7 +101,7 @@ def _loop_model(model, z, a):
 @pytest.mark.parametrize("probabilistic", [False, True])
 def test_real_models_match_loops(probabilistic):
     torch.manual_seed(0)
-    obj = DeepMDP(3, 2, 0.99, hidden_dim=5, probabilistic=probabilistic).double()
+    obj = objective("deepmdp", 3, 2, 0.99, hidden_dim=5, probabilistic=probabilistic).double()
     for p in obj.parameters():  # LayerNorm starts at (1, 0): give it something to get wrong
         p.data.add_(0.1 * torch.randn_like(p))
     z, z_next = torch.randn(4, 3, dtype=torch.float64), torch.randn(4, 3, dtype=torch.float64)
@@ -122,7 +123,7 @@ def test_real_models_match_loops(probabilistic):
 
 
 def test_gradients_reach_the_encoder_and_both_models_not_the_target():
-    obj = DeepMDP(2, 1, 0.99, hidden_dim=8).double()
+    obj = objective("deepmdp", 2, 1, 0.99, hidden_dim=8).double()
     z = _t([[0.3, -0.2], [0.1, 0.4]], requires_grad=True)
     z_next = _t(Z_NEXT, requires_grad=True)
     loss, _ = obj(Latents(z=z, z_next=z_next), _batch())
@@ -135,7 +136,7 @@ def test_gradients_reach_the_encoder_and_both_models_not_the_target():
 
 @pytest.mark.parametrize("zero", ["transition", "reward"])
 def test_a_zero_weight_term_is_not_computed(zero):
-    obj = DeepMDP(2, 1, 0.99, hidden_dim=8, **{f"{zero}_weight": 0.0}).double()
+    obj = objective("deepmdp", 2, 1, 0.99, hidden_dim=8, **{f"{zero}_weight": 0.0}).double()
     z = _t([[0.3, -0.2], [0.1, 0.4]], requires_grad=True)
     loss, metrics = obj(Latents(z=z, z_next=_t(Z_NEXT)), _batch())
     loss.backward()
@@ -146,7 +147,7 @@ def test_a_zero_weight_term_is_not_computed(zero):
 
 
 def test_losses_stay_fp32_under_bf16_autocast():
-    obj = DeepMDP(2, 1, 0.99, hidden_dim=8)
+    obj = objective("deepmdp", 2, 1, 0.99, hidden_dim=8)
     batch = {k: v.float() for k, v in _batch().items()}
     with torch.autocast("cpu", dtype=torch.bfloat16):
         loss, metrics = obj(Latents(z=torch.ones(2, 2), z_next=_t(Z_NEXT).float()), batch)

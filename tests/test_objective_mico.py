@@ -22,6 +22,7 @@ import math
 import pytest
 import torch
 
+from conftest import objective
 from simsr.agent import SimSRAgent
 from simsr.cli import preflight_command_line
 from simsr.config import check, compose
@@ -79,7 +80,7 @@ def test_hand_number_agrees_with_loops():
 
 
 def test_mico_loss_hand_value_and_random_batch():
-    assert mico_loss(_t(Z), _t(S_NEXT), _t(REWARD), GAMMA, BETA).item() == pytest.approx(EXPECTED, abs=1e-12)
+    assert mico_loss(_t(Z), _t(S_NEXT), _t(REWARD), GAMMA, BETA, 1.0).item() == pytest.approx(EXPECTED, abs=1e-12)
     torch.manual_seed(0)
     z, s = torch.randn(6, 5, dtype=torch.float64), torch.randn(6, 5, dtype=torch.float64)
     r = torch.rand(6, 1, dtype=torch.float64) * 3
@@ -105,7 +106,7 @@ def test_gradient_reaches_the_first_argument_only():
     z = _t(Z, requires_grad=True)
     s = _t(S_NEXT, requires_grad=True)
     r = _t(REWARD, requires_grad=True)
-    mico_loss(z, s, r, GAMMA, BETA).backward()
+    mico_loss(z, s, r, GAMMA, BETA, 1.0).backward()
     assert s.grad is None and r.grad is None
     h = 1e-7
     for i in range(3):
@@ -120,7 +121,7 @@ def test_gradient_reaches_the_first_argument_only():
 
 
 def test_objective_weight_reward_scale_and_metrics():
-    obj = MICo(latent_dim=2, action_dim=1, gamma=GAMMA, beta=BETA)
+    obj = objective("mico", 2, 1, GAMMA, beta=BETA)
     assert not list(obj.parameters()) and MICo.required_latents == ("z", "z_hat_next")
     loss, metrics = obj(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), _batch())
     assert loss.item() == pytest.approx(EXPECTED, abs=1e-12)
@@ -129,9 +130,9 @@ def test_objective_weight_reward_scale_and_metrics():
     assert metrics["latent_angle"].item() == pytest.approx(math.pi / 2, abs=1e-12)  # (pi/2 + 3pi/4 + pi/4) / 3
     assert metrics["latent_norm"].item() == pytest.approx((1 + 2 + math.sqrt(2)) / 3, abs=1e-12)
     assert metrics["latent_distance"].item() == pytest.approx((7 + 2 * (7 + 0.15 * math.pi)) / 9, abs=1e-12)
-    weighted = MICo(2, 1, GAMMA, beta=BETA, mico_weight=1e-5)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), _batch())[0]
+    weighted = objective("mico", 2, 1, GAMMA, beta=BETA, mico_weight=1e-5)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), _batch())[0]
     assert weighted.item() == pytest.approx(1e-5 * EXPECTED, rel=1e-12)
-    scaled = MICo(2, 1, GAMMA, beta=BETA, reward_scale=2.0)(
+    scaled = objective("mico", 2, 1, GAMMA, beta=BETA, reward_scale=2.0)(
         Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), _batch([[0.0], [0.5], [1.5]]))[0]
     assert scaled.item() == pytest.approx(EXPECTED, abs=1e-12)
     with pytest.raises(ValueError, match="z_hat_next"):
@@ -140,7 +141,7 @@ def test_objective_weight_reward_scale_and_metrics():
 
 def test_loss_stays_fp32_under_bf16_autocast():
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        loss = mico_loss(_t(Z).float(), _t(S_NEXT).float(), _t(REWARD).float(), GAMMA, BETA)
+        loss = mico_loss(_t(Z).float(), _t(S_NEXT).float(), _t(REWARD).float(), GAMMA, BETA, 1.0)
     assert loss.dtype == torch.float32 and loss.item() == pytest.approx(EXPECTED, abs=1e-6)
 
 

@@ -22,10 +22,11 @@ import pytest
 import torch
 from omegaconf import OmegaConf
 
+from conftest import objective
 from simsr.config import CONFIG_DIR, compose
 from simsr.nn import gaussian_nll
 from simsr.objectives import Latents, make_objective
-from simsr.objectives.simsr import SimSR, SimSRBasic, simsr_loss
+from simsr.objectives.simsr import SimSR, simsr_loss
 
 Z = [[1.0, 0.0], [0.0, 1.0], [0.6, 0.8]]
 S_NEXT = [[0.8, 0.6], [1.0, 0.0], [0.0, -1.0]]
@@ -66,11 +67,11 @@ def test_hand_numbers_agree_with_loops():
 
 
 def test_simsr_loss_hand_value():
-    assert simsr_loss(_t(Z), _t(S_NEXT), _t(REWARD), GAMMA).item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
+    assert simsr_loss(_t(Z), _t(S_NEXT), _t(REWARD), GAMMA, 1.0).item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
     got = simsr_loss(_t(Z), _t(S_NEXT), _t(REWARD), GAMMA, huber_delta=2.0).item()
     assert got == pytest.approx(EXPECTED_DELTA2, abs=1e-6)
     # reward given as (B,) works the same
-    assert simsr_loss(_t(Z), _t(S_NEXT), _t(REWARD).flatten(), GAMMA).item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
+    assert simsr_loss(_t(Z), _t(S_NEXT), _t(REWARD).flatten(), GAMMA, 1.0).item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
 
 
 def test_simsr_loss_random_batch_matches_loops():
@@ -79,20 +80,20 @@ def test_simsr_loss_random_batch_matches_loops():
     s = torch.nn.functional.normalize(torch.randn(7, 4, dtype=torch.float64), dim=1)
     r = torch.rand(7, 1, dtype=torch.float64) * 3
     expected = _loop_loss(z.tolist(), s.tolist(), r.tolist(), 0.9, 1.0)
-    assert simsr_loss(z, s, r, 0.9).item() == pytest.approx(expected, abs=1e-9)
+    assert simsr_loss(z, s, r, 0.9, 1.0).item() == pytest.approx(expected, abs=1e-9)
 
 
 def test_gradient_flows_to_z_only():
     z = _t(Z, requires_grad=True)
     s = _t(S_NEXT, requires_grad=True)
     r = _t(REWARD, requires_grad=True)
-    simsr_loss(z, s, r, GAMMA).backward()
+    simsr_loss(z, s, r, GAMMA, 1.0).backward()
     assert z.grad is not None and z.grad.abs().sum() > 0
     assert s.grad is None and r.grad is None
 
 
 def test_simsr_basic_hand_value():
-    obj = SimSRBasic(latent_dim=2, action_dim=1, gamma=GAMMA)
+    obj = objective("simsr_basic", 2, 1, GAMMA)
     assert len(list(obj.parameters())) == 0
     z = _t(Z, requires_grad=True)
     batch = {"action": torch.zeros(3, 1), "reward": _t(REWARD), "discount": torch.ones(3, 1)}
@@ -103,9 +104,9 @@ def test_simsr_basic_hand_value():
     loss.backward()
     assert z.grad.abs().sum() > 0
     # simsr_weight scales; reward_scale multiplies r inside |r_i - r_j|
-    half = SimSRBasic(2, 1, GAMMA, simsr_weight=0.5)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), batch)[0]
+    half = objective("simsr_basic", 2, 1, GAMMA, simsr_weight=0.5)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), batch)[0]
     assert half.item() == pytest.approx(0.5 * EXPECTED_DELTA1, abs=1e-6)
-    scaled = SimSRBasic(2, 1, GAMMA, reward_scale=2.0)(
+    scaled = objective("simsr_basic", 2, 1, GAMMA, reward_scale=2.0)(
         Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), {**batch, "reward": _t(REWARD) / 2}
     )[0]
     assert scaled.item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
@@ -118,7 +119,7 @@ def test_distance_metrics_hand_values():
     targets .6, 2.8, 2.0 (each pair twice). One of three targets exceeds 2 (2.0 does not);
     deviations from the means .5333 and 1.8 are (7, -2, -5)/15 and (-1.2, 1, .2)."""
     batch = {"action": torch.zeros(3, 1), "reward": _t(REWARD), "discount": torch.ones(3, 1)}
-    _, metrics = SimSRBasic(2, 1, GAMMA)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), batch)
+    _, metrics = objective("simsr_basic", 2, 1, GAMMA)(Latents(z=_t(Z), z_hat_next=_t(S_NEXT)), batch)
     assert metrics["target_unreachable"].item() == pytest.approx(1 / 3, abs=1e-12)
     expected_correlation = -0.76 / math.sqrt(78 / 225 * 2.48)
     assert metrics["distance_correlation"].item() == pytest.approx(expected_correlation, abs=1e-9)
@@ -126,7 +127,7 @@ def test_distance_metrics_hand_values():
     assert metrics["target_distance"].item() == pytest.approx(10.8 / 9, abs=1e-12)
     # a batch of one has no pairs: the pair metrics read 0, not NaN (the guard stops on NaN)
     one = {k: v[:1] for k, v in batch.items()}
-    _, single = SimSRBasic(2, 1, GAMMA)(Latents(z=_t(Z[:1]), z_hat_next=_t(S_NEXT[:1])), one)
+    _, single = objective("simsr_basic", 2, 1, GAMMA)(Latents(z=_t(Z[:1]), z_hat_next=_t(S_NEXT[:1])), one)
     assert single["target_unreachable"].item() == 0 and single["distance_correlation"].item() == 0
 
 
@@ -152,7 +153,7 @@ def _simsr_inputs():
 
 @pytest.mark.parametrize("normalize_sample, expected", [(True, EXPECTED_DELTA1), (False, EXPECTED_UNNORMALISED)])
 def test_simsr_sample_path_hand_value(normalize_sample, expected):
-    obj = SimSR(2, 1, GAMMA, num_members=3, hidden_dim=8, normalize_sample=normalize_sample).double()
+    obj = objective("simsr", 2, 1, GAMMA, num_members=3, hidden_dim=8, normalize_sample=normalize_sample).double()
     stub = _FixedSample(2 * _t(S_NEXT))  # not unit length: normalisation matters
     obj.dynamics.sample = stub
     z, z_hat, z_next, batch = _simsr_inputs()
@@ -168,7 +169,7 @@ def test_simsr_sample_path_hand_value(normalize_sample, expected):
 
 
 def test_simsr_weights_and_gradients():
-    obj = SimSR(2, 1, GAMMA, num_members=2, hidden_dim=8, simsr_weight=0.5, dynamics_weight=2.0).double()
+    obj = objective("simsr", 2, 1, GAMMA, num_members=2, hidden_dim=8, simsr_weight=0.5, dynamics_weight=2.0).double()
     obj.dynamics.sample = _FixedSample(_t(S_NEXT))
     z, z_hat, z_next, batch = _simsr_inputs()
     z_hat.requires_grad_(True)
@@ -185,7 +186,7 @@ def test_simsr_weights_and_gradients():
 
 def test_dynamics_trains_encoder_switch():
     for trains in (True, False):
-        obj = SimSR(2, 1, GAMMA, num_members=2, hidden_dim=8, simsr_weight=0.0,
+        obj = objective("simsr", 2, 1, GAMMA, num_members=2, hidden_dim=8, simsr_weight=0.0,
                     dynamics_trains_encoder=trains).double()
         z, z_hat, z_next, batch = _simsr_inputs()
         loss, _ = obj(Latents(z=z, z_next=z_next, z_hat=z_hat), batch)
@@ -197,7 +198,7 @@ def test_dynamics_trains_encoder_switch():
 def test_losses_stay_fp32_under_bf16_autocast():
     z = _t(Z).float()
     with torch.autocast("cpu", dtype=torch.bfloat16):
-        loss = simsr_loss(z, _t(S_NEXT).float(), _t(REWARD).float(), GAMMA)
+        loss = simsr_loss(z, _t(S_NEXT).float(), _t(REWARD).float(), GAMMA, 1.0)
         nll = gaussian_nll(torch.zeros(2, 3).bfloat16(), torch.zeros(2, 3).bfloat16(), torch.ones(2, 3))
     assert loss.dtype == torch.float32 and loss.item() == pytest.approx(EXPECTED_DELTA1, abs=1e-6)
     assert nll.dtype == torch.float32 and nll.item() == pytest.approx(0.5)
@@ -205,7 +206,7 @@ def test_losses_stay_fp32_under_bf16_autocast():
 
 def test_simsr_real_sample_path_and_member_draws():
     """Unstubbed: the loss equals simsr_loss on the sample the ensemble gives under the same RNG."""
-    obj = SimSR(2, 1, GAMMA, num_members=3, hidden_dim=8)
+    obj = objective("simsr", 2, 1, GAMMA, num_members=3, hidden_dim=8)
     z = torch.nn.functional.normalize(torch.randn(6, 2), dim=1)
     batch = {"action": torch.rand(6, 1), "reward": torch.rand(6, 1), "discount": torch.ones(6, 1)}
     latents = Latents(z=z, z_next=z, z_hat=z)
@@ -217,7 +218,7 @@ def test_simsr_real_sample_path_and_member_draws():
         k = int(torch.randint(3, ()).item())
         s = torch.nn.functional.normalize(obj.dynamics.sample(z, batch["action"], k), dim=1)
         assert metrics["member"].item() == k
-        assert metrics["simsr_loss"].item() == pytest.approx(simsr_loss(z, s, batch["reward"], GAMMA).item(), abs=1e-6)
+        assert metrics["simsr_loss"].item() == pytest.approx(simsr_loss(z, s, batch["reward"], GAMMA, 1.0).item(), abs=1e-6)
         members.add(k)
     assert members == {0, 1, 2}
 
@@ -230,7 +231,7 @@ def test_gaussian_nll_hand_value():
 
 def test_dynamics_nll_matches_elementwise_loop():
     torch.manual_seed(0)
-    obj = SimSR(3, 2, GAMMA, num_members=2, hidden_dim=8).double()
+    obj = objective("simsr", 3, 2, GAMMA, num_members=2, hidden_dim=8).double()
     z, a, z_next = torch.randn(4, 3).double(), torch.rand(4, 2).double(), torch.randn(4, 3).double()
     mu, log_std = obj.dynamics(z, a)
     total, n = 0.0, 0

@@ -37,9 +37,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from conftest import objective
 from simsr.nn import soft_update
 from simsr.objectives import Latents
-from simsr.objectives.simsr import SimSRBasic
 from simsr.testing import single_thread
 
 SUCCESSOR = np.array([1, 2, 3, 0, 5, 6, 4, 1])  # two cycles (0-1-2-3, 4-5-6); state 7 feeds the first
@@ -89,7 +89,7 @@ def test_learned_cosine_distances_reach_the_fixed_point():
         torch.nn.init.normal_(online.weight, generator=gen)
         momentum = torch.nn.Embedding(n, EMBED_DIM).requires_grad_(False)
         momentum.load_state_dict(online.state_dict())
-        objective = SimSRBasic(EMBED_DIM, action_dim=1, gamma=GAMMA)
+        simsr_basic = objective("simsr_basic", EMBED_DIM, 1, GAMMA)
         opt = torch.optim.Adam(online.parameters(), lr=LR)
         succ = torch.as_tensor(SUCCESSOR)
         rew = torch.as_tensor(REWARD, dtype=torch.float32)
@@ -100,7 +100,7 @@ def test_learned_cosine_distances_reach_the_fixed_point():
             z = F.normalize(online(x), dim=1)
             with torch.no_grad():
                 z_hat_next = F.normalize(momentum(succ[x]), dim=1)
-            loss, _ = objective(Latents(z=z, z_hat_next=z_hat_next), {"reward": rew[x, None]})
+            loss, _ = simsr_basic(Latents(z=z, z_hat_next=z_hat_next), {"reward": rew[x, None]})
             opt.zero_grad()
             loss.backward()
             opt.step()

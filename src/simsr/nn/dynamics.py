@@ -12,16 +12,11 @@ ensemble is one ``nn.Module`` (saved, moved and optimised like any other).
 
 from __future__ import annotations
 
-import math
-
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from simsr.nn.utils import orthogonal_
-
-DEFAULT_LOG_STD_MIN = math.log(1e-4)
-DEFAULT_LOG_STD_MAX = math.log(10.0)
 
 
 def bounded_log_std(raw: torch.Tensor, log_std_min: float, log_std_max: float) -> torch.Tensor:
@@ -99,12 +94,12 @@ class DynamicsEnsemble(nn.Module):
         self,
         latent_dim: int,
         action_dim: int,
-        num_members: int = 5,
-        hidden_dim: int = 1024,
-        num_hidden_layers: int = 2,
-        log_std_min: float = DEFAULT_LOG_STD_MIN,
-        log_std_max: float = DEFAULT_LOG_STD_MAX,
-        shared_trunk: bool = False,
+        num_members: int,
+        hidden_dim: int,
+        num_hidden_layers: int,
+        log_std_min: float,
+        log_std_max: float,
+        shared_trunk: bool,
     ):
         super().__init__()
         self.latent_dim = latent_dim

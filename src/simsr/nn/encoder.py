@@ -43,7 +43,7 @@ class ConvTrunk(nn.Module):
     flattened ReLU feature map (no head, no normalisation).
     """
 
-    def __init__(self, obs_shape: Sequence[int], num_layers: int = 4, num_filters: int = 32):
+    def __init__(self, obs_shape: Sequence[int], num_layers: int, num_filters: int):
         super().__init__()
         obs_shape = tuple(int(s) for s in obs_shape)
         if len(obs_shape) != 3:
@@ -76,7 +76,7 @@ class ConvTrunk(nn.Module):
 class StateTrunk(nn.Module):
     """Trunk for flat state observations: Linear-ReLU-Linear-ReLU; repr_dim = hidden_dim."""
 
-    def __init__(self, obs_shape: Sequence[int], hidden_dim: int = 256):
+    def __init__(self, obs_shape: Sequence[int], hidden_dim: int):
         super().__init__()
         obs_shape = tuple(int(s) for s in obs_shape)
         if len(obs_shape) != 1:
@@ -117,8 +117,8 @@ class Projection(nn.Module):
     LayerNorm (DBC, CURL), LayerNorm + tanh (MICo).
     """
 
-    def __init__(self, in_dim: int, latent_dim: int = 50, hidden_dim: int = 0, normalize: bool = True,
-                 layer_norm: bool = False, tanh: bool = False):
+    def __init__(self, in_dim: int, latent_dim: int, hidden_dim: int, normalize: bool,
+                 layer_norm: bool, tanh: bool):
         super().__init__()
         if hidden_dim == 0:
             self.net: nn.Module = nn.Linear(in_dim, latent_dim)

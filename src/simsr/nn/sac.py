@@ -45,14 +45,14 @@ class Actor(nn.Module):
         self,
         repr_dim: int,
         action_dim: int,
-        latent_dim: int = 50,
-        hidden_dim: int = 1024,
-        log_std_min: float = -10.0,
-        log_std_max: float = 2.0,
-        projection_hidden_dim: int = 0,
-        normalize: bool = True,
-        layer_norm: bool = False,
-        tanh: bool = False,
+        latent_dim: int,
+        hidden_dim: int,
+        log_std_min: float,
+        log_std_max: float,
+        projection_hidden_dim: int,
+        normalize: bool,
+        layer_norm: bool,
+        tanh: bool,
     ):
         super().__init__()
         self.projection = Projection(repr_dim, latent_dim, projection_hidden_dim, normalize,
@@ -92,7 +92,7 @@ class Actor(nn.Module):
 class Critic(nn.Module):
     """Twin Q functions on (latent, action): each MLP (latent + A) -> hidden -> hidden -> 1."""
 
-    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int = 1024):
+    def __init__(self, latent_dim: int, action_dim: int, hidden_dim: int):
         super().__init__()
         self.q1 = mlp(latent_dim + action_dim, hidden_dim, 1)
         self.q2 = mlp(latent_dim + action_dim, hidden_dim, 1)

@@ -30,7 +30,7 @@ class CURL(nn.Module):
 
     required_latents = ("z", "z_hat_positive")
 
-    def __init__(self, latent_dim: int, action_dim: int, gamma: float, curl_weight: float = 1.0):
+    def __init__(self, latent_dim: int, action_dim: int, gamma: float, curl_weight: float):
         super().__init__()
         self.W = nn.Parameter(torch.rand(latent_dim, latent_dim))  # CURL's initialisation: U[0, 1)
         self.curl_weight = float(curl_weight)

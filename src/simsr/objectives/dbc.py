@@ -96,8 +96,8 @@ class GaussianTransitionModel(nn.Module):
     K = 1 is the official ``probabilistic`` model its scripts run; K = 5 its ``ensemble``.
     """
 
-    def __init__(self, latent_dim: int, action_dim: int, num_members: int = 1, hidden_dim: int = 512,
-                 sigma_min: float = 1e-4, sigma_max: float = 10.0):
+    def __init__(self, latent_dim: int, action_dim: int, num_members: int, hidden_dim: int,
+                 sigma_min: float, sigma_max: float):
         super().__init__()
         if not 0.0 < sigma_min < sigma_max:
             raise ValueError(f"sigma_min must be in (0, sigma_max), got sigma_min={sigma_min} and "
@@ -125,7 +125,7 @@ class RewardModel(nn.Module):
     """r_hat(z'): Linear(D, hidden) -> LayerNorm -> ReLU -> Linear(hidden, 1) (the official
     reward decoder), PyTorch's default init."""
 
-    def __init__(self, latent_dim: int, hidden_dim: int = 512):
+    def __init__(self, latent_dim: int, hidden_dim: int):
         super().__init__()
         self.net = nn.Sequential(nn.Linear(latent_dim, hidden_dim), nn.LayerNorm(hidden_dim), nn.ReLU(),
                                  nn.Linear(hidden_dim, 1))
@@ -163,14 +163,14 @@ class DBC(nn.Module):
         latent_dim: int,
         action_dim: int,
         gamma: float,
-        bisim_weight: float = 0.5,
-        transition_weight: float = 1.0,
-        reward_weight: float = 1.0,
-        distance: str = "l1",
-        num_members: int = 1,
-        hidden_dim: int = 512,
-        sigma_min: float = 1e-4,
-        sigma_max: float = 10.0,
+        bisim_weight: float,
+        transition_weight: float,
+        reward_weight: float,
+        distance: str,
+        num_members: int,
+        hidden_dim: int,
+        sigma_min: float,
+        sigma_max: float,
     ):
         super().__init__()
         if distance not in DISTANCES:

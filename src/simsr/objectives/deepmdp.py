@@ -72,10 +72,10 @@ class DeepMDP(nn.Module):
         latent_dim: int,
         action_dim: int,
         gamma: float,
-        hidden_dim: int = 512,
-        transition_weight: float = 1.0,
-        reward_weight: float = 1.0,
-        probabilistic: bool = False,
+        hidden_dim: int,
+        transition_weight: float,
+        reward_weight: float,
+        probabilistic: bool,
     ):
         super().__init__()
         self.transition = LatentModel(latent_dim, action_dim, hidden_dim, latent_dim, probabilistic)

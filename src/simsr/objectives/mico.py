@@ -73,8 +73,8 @@ def mico_distances(
 
 
 def mico_loss(
-    z: Tensor, next_latents: Tensor, reward: Tensor, gamma: float, beta: float = 0.1,
-    huber_delta: float = 1.0,
+    z: Tensor, next_latents: Tensor, reward: Tensor, gamma: float, beta: float,
+    huber_delta: float,
 ) -> Tensor:
     """The MICo loss, unweighted: mean over all B*B entries of huber(online - target)."""
     online, target = mico_distances(z, next_latents, reward, gamma, beta)
@@ -120,10 +120,10 @@ class MICo(nn.Module):
         latent_dim: int,
         action_dim: int,
         gamma: float,
-        beta: float = 0.1,
-        huber_delta: float = 1.0,
-        mico_weight: float = 1.0,
-        reward_scale: float = 1.0,
+        beta: float,
+        huber_delta: float,
+        mico_weight: float,
+        reward_scale: float,
     ):
         super().__init__()
         self.latent_dim = latent_dim

@@ -24,13 +24,7 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 from torch import Tensor, nn
 
-from simsr.nn.dynamics import (
-    DEFAULT_LOG_STD_MAX,
-    DEFAULT_LOG_STD_MIN,
-    DynamicsEnsemble,
-    at_least_fp32,
-    gaussian_nll,
-)
+from simsr.nn.dynamics import DynamicsEnsemble, at_least_fp32, gaussian_nll
 from simsr.config import ObjectiveConfig, rule
 from simsr.objectives.base import Latents
 
@@ -60,7 +54,7 @@ def simsr_distances(
 
 
 def simsr_loss(
-    z: Tensor, next_latents: Tensor, reward: Tensor, gamma: float, huber_delta: float = 1.0
+    z: Tensor, next_latents: Tensor, reward: Tensor, gamma: float, huber_delta: float
 ) -> Tensor:
     """Eq. (batchwise_mse_loss) with Huber(delta): mean over all B*B entries, diagonal included."""
     prediction, target = simsr_distances(z, next_latents, reward, gamma)
@@ -110,18 +104,18 @@ class SimSR(nn.Module):
         latent_dim: int,
         action_dim: int,
         gamma: float,
-        num_members: int = 5,
-        hidden_dim: int = 1024,
-        num_hidden_layers: int = 2,
-        log_std_min: float = DEFAULT_LOG_STD_MIN,
-        log_std_max: float = DEFAULT_LOG_STD_MAX,
-        normalize_sample: bool = True,
-        huber_delta: float = 1.0,
-        simsr_weight: float = 1.0,
-        dynamics_weight: float = 1.0,
-        shared_trunk: bool = False,
-        reward_scale: float = 1.0,
-        dynamics_trains_encoder: bool = True,
+        num_members: int,
+        hidden_dim: int,
+        num_hidden_layers: int,
+        log_std_min: float,
+        log_std_max: float,
+        normalize_sample: bool,
+        huber_delta: float,
+        simsr_weight: float,
+        dynamics_weight: float,
+        shared_trunk: bool,
+        reward_scale: float,
+        dynamics_trains_encoder: bool,
     ):
         super().__init__()
         self.dynamics = DynamicsEnsemble(
@@ -178,9 +172,9 @@ class SimSRBasic(nn.Module):
         latent_dim: int,
         action_dim: int,
         gamma: float,
-        huber_delta: float = 1.0,
-        simsr_weight: float = 1.0,
-        reward_scale: float = 1.0,
+        huber_delta: float,
+        simsr_weight: float,
+        reward_scale: float,
     ):
         super().__init__()
         self.latent_dim = latent_dim
