@@ -25,11 +25,10 @@ from torch import Tensor, nn
 
 from simsr.config import ObjectiveConfig, rule
 from simsr.nn.dynamics import at_least_fp32
+from simsr.nn.encoder import NORMALIZE_EPS
 from simsr.objectives.base import Latents
 
 __all__ = ["MICo", "MICoConfig", "mico_angles", "mico_distances", "mico_loss"]
-
-NORMALIZE_EPS = 1e-12
 
 
 def mico_angles(x: Tensor, y: Tensor) -> Tensor:

@@ -24,13 +24,12 @@ from hydra.core.config_store import ConfigStore
 from omegaconf import MISSING
 from torch import Tensor, nn
 
-from simsr.nn.dynamics import DynamicsEnsemble, at_least_fp32, gaussian_nll
 from simsr.config import ObjectiveConfig, rule
+from simsr.nn.dynamics import DynamicsEnsemble, at_least_fp32, gaussian_nll
+from simsr.nn.encoder import NORMALIZE_EPS
 from simsr.objectives.base import Latents
 
 __all__ = ["SimSR", "SimSRBasic", "simsr_distances", "simsr_loss"]
-
-NORMALIZE_EPS = 1e-12
 
 
 def simsr_distances(
