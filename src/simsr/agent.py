@@ -100,7 +100,7 @@ class SimSRAgent(L.LightningModule):
         o = self.cfg.optim
 
         def adam(params, lr, betas=o.betas, weight_decay=0.0):
-            # fused: one kernel per step, ~10x faster than the default on CPU for the big layers
+            # fused (agent.optim.fused): one kernel per step instead of a loop over the tensors
             return torch.optim.Adam(params, lr=lr, betas=tuple(betas), weight_decay=weight_decay,
                                     fused=bool(o.fused))
 
