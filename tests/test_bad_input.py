@@ -184,11 +184,11 @@ VALUE_CASES = [
     ("seed=${nope}", ["seed:", "nope"]),  # an interpolation that does not resolve
     ("agent.batch_size=???", ["missing"]),  # a value left unset
     ("~agent.batch_size", ["deletion"]),  # a schema key deleted
-    # issue 18, item 7: a '+' key that no schema knows, with the nearest valid name
+    # a '+' key that no schema knows, with the nearest valid name
     ("+agent.batchsize=64", ["unknown config key 'agent.batchsize'", "did you mean 'agent.batch_size'"]),
-    # issue 18, item 8: an action repeat longer than an episode (1000 frames)
+    # an action repeat longer than an episode (1000 frames)
     ("experiment=smoke env.action_repeat=5000", ["<= 1000", "got 5000", "cartpole_swingup"]),
-    # issue 18, item 9: a replay buffer smaller than one batch
+    # a replay buffer smaller than one batch
     (
         "trainer.replay_capacity=100",
         ["trainer.replay_capacity must be >= 128", "agent.batch_size=128", "got 100"],
@@ -338,7 +338,7 @@ def test_bad_command_line_value_over_a_config_files_sweep(tmp_path):
     )
 
 
-# issue 18, item 6: a run or sweep directory that is, or lies below, an existing file
+# a run or sweep directory that is, or lies below, an existing file
 @pytest.mark.parametrize(
     "argv,key",
     [
@@ -525,7 +525,7 @@ SUBPROCESS_CASES = {
         ["agent.batch_size must be an integer >= 1, got 0"],
     ),
     "gl_disabled": (["hydra.run.dir={new}"], {"MUJOCO_GL": "disable"}, ["MUJOCO_GL='disable'", *GL_PACKAGES]),
-    # issue 18, item 3: a resume= that cannot be resumed from
+    # a resume= that cannot be resumed from
     "resume_no_such_path": (
         ["hydra.run.dir={new}", "resume={root}/nothing.pt"],
         {},
@@ -546,13 +546,13 @@ SUBPROCESS_CASES = {
         {},
         ["resume=", "no_checkpoints", "no checkpoint (ckpt-*.pt)"],
     ),
-    # issue 18, item 5: a replay buffer larger than the machine's memory
+    # a replay buffer larger than the machine's memory
     "replay_capacity_too_large": (
         ["hydra.run.dir={new}", "trainer.replay_capacity=100000000"],
         {},
         ["trainer.replay_capacity=100000000", "GiB for the replay buffer", "GiB available"],
     ),
-    # issue 18, item 6: a run or sweep directory that is, or lies below, an existing file
+    # a run or sweep directory that is, or lies below, an existing file
     "run_dir_is_a_file": (["hydra.run.dir={file}"], {}, ["hydra.run.dir=", "existing file"]),
     "run_dir_below_a_file": (["hydra.run.dir={file}/run"], {}, ["hydra.run.dir=", "existing file"]),
     "sweep_dir_is_a_file": (

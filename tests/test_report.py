@@ -40,10 +40,11 @@ def write_csv(path: Path, curve: dict[int, float]) -> None:
 
 def write_run_dir(run_dir: Path, domain, task, experiment_name, objective, seed, curve) -> None:
     """A run directory as simsr.train leaves it: Hydra saves config.yaml unresolved."""
+    obs_type = "states" if (experiment_name or "").endswith("_states") else "pixels"
     write_csv(run_dir / "eval.csv", curve)
     (run_dir / ".hydra").mkdir(parents=True)
     (run_dir / ".hydra" / "config.yaml").write_text(
-        f"env:\n  domain: {domain}\n  task: {task}\n"
+        f"env:\n  domain: {domain}\n  task: {task}\n  obs_type: {obs_type}\n"
         f"agent:\n  objective:\n    name: {objective}\n"
         f"seed: {seed}\n"
         f"experiment_name: {experiment_name or '${env.domain}_${env.task}'}\n"
@@ -244,10 +245,43 @@ def test_table_means_standard_errors_interpolation_and_early_stops(hand):
         f"300.0 ± {se_1000:.1f} (3)",
         f"275.0 ± {se_1500:.1f} (2)",
         "—",
+        "—",  # SimSR's paper gives curves only
     ]
-    assert cells[("walker_walk", "states/none")] == ["1", "900.0 ± — (1)", "—", "—"]
-    assert cells[("finger_spin", "simsr")] == ["2", "600.0 ± 200.0 (2)", "—", "—"]
+    assert cells[("walker_walk", "states/none")] == ["1", "900.0 ± — (1)", "—", "—", "State SAC 891 ± 82"]
+    assert cells[("finger_spin", "simsr")] == ["2", "600.0 ± 200.0 (2)", "—", "—", "—"]
     assert "return at 1.5k frames" in text.splitlines()[0]
+    assert text.splitlines()[0].endswith("| published @ 100k |")
+
+
+def test_the_tables_published_column_follows_the_objective_and_observations_not_the_label(tmp_path):
+    """The published twin comes from each record's objective and obs_type: a variant's label
+    (none-sacae-bf16) keeps its baseline's number, a label that only starts like one (none)
+    does not get it, a states run gets State SAC, and seeds that disagree get a dash."""
+    results = tmp_path / "benchmarks" / "results"
+    bf16 = write_record(results, "none-sacae-bf16", 1, {0: 5.0, 100_000: 250.0})
+    write_record(results, "none", 1, {0: 5.0, 100_000: 260.0})
+    write_record(results, "curl", 1, {0: 5.0, 100_000: 500.0})
+    states = write_record(results, "none-identity", 1, {0: 5.0, 100_000: 850.0}, "cartpole_swingup_states")
+    mixed = [write_record(results, "mixed", s, {0: 5.0, 100_000: 1.0}) for s in (1, 2)]
+    for path, changes in [
+        (bf16, {"objective": "none-sacae", "variant": "bf16"}),
+        (states, {"obs_type": "states", "run_name": "cartpole_swingup_states/none-identity/seed1"}),
+        (mixed[1], {"objective": "none-sacae"}),
+    ]:
+        meta = json.loads(path.with_suffix(".json").read_text())
+        path.with_suffix(".json").write_text(json.dumps(meta | changes))
+    text = runs_lib.table(runs_lib.load([results]), [100_000])
+    last = {
+        tuple(c.strip() for c in line.strip("|").split("|")[:2]): line.strip("|").split("|")[-1].strip()
+        for line in text.splitlines()[2:]
+    }
+    assert last == {
+        ("cartpole_swingup", "none-sacae-bf16"): "pixel SAC 419 ± 40 (its 500k row)",
+        ("cartpole_swingup", "none"): "—",
+        ("cartpole_swingup", "curl"): "CURL 582 ± 146",
+        ("cartpole_swingup", "states/none-identity"): "State SAC 835 ± 22",
+        ("cartpole_swingup", "mixed"): "—",
+    }
 
 
 # -- aggregates -------------------------------------------------------------------------------

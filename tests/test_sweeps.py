@@ -1,5 +1,5 @@
 """Sweeps: the named sweeps of conf/sweep/, the launcher presets of conf/hydra/launcher/, and
-stable run directories that a re-run, a requeue and the report all find (issue 19).
+stable run directories that a re-run, a requeue and the report all find.
 
 - Every named sweep enumerates the jobs Hydra's sweeper launches (counted with Hydra's own
   BasicSweeper), the command-line preflight (``simsr.cli.job_configs``) composes each of them,

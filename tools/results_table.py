@@ -25,62 +25,12 @@ import sys
 from pathlib import Path
 
 from simsr.report import runs as report_runs
+from simsr.report.published import PUBLISHED_100K, published
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_DIR = REPO / "benchmarks" / "results"
 REFERENCE_FRAMES = 100_000  # the PlaNet benchmark's "100k" column
 BEGIN, END = "<!-- results:begin -->", "<!-- results:end -->"
-
-# Mean episode return at 100k environment steps on the PlaNet benchmark, from pixels.
-# CURL, SAC+AE: CURL paper (Laskin et al. 2020) Table 1; DrQ: DrQ paper (Kostrikov et al.
-# 2021) Table 1; pixel SAC: CURL paper Table 1 (only cartpole_swingup is recorded here).
-PUBLISHED_100K = {
-    "finger_spin": {"CURL": 767, "DrQ": 901, "SAC+AE": 740},
-    "cartpole_swingup": {"CURL": 582, "DrQ": 759, "SAC+AE": 311, "pixel SAC": 419},
-    "reacher_easy": {"CURL": 538, "DrQ": 601, "SAC+AE": 274},
-    "cheetah_run": {"CURL": 299, "DrQ": 344, "SAC+AE": 267},
-    "walker_walk": {"CURL": 403, "DrQ": 612, "SAC+AE": 394},
-    "ball_in_cup_catch": {"CURL": 769, "DrQ": 913, "SAC+AE": 391},
-}
-
-# The published baseline each of our presets stands for, as (name, mean, ± as published) at 100k
-# frames, CURL paper Table 1. Its Pixel SAC row at 100k repeats its 500k row digit for digit
-# (docs/objectives.md, "The published columns"), hence the mark.
-PIXEL_SAC_100K = {
-    "cartpole_swingup": 419,
-    "finger_spin": 179,
-    "walker_walk": 42,
-    "cheetah_run": 197,
-    "reacher_easy": 145,
-    "ball_in_cup_catch": 312,
-}
-PIXEL_SAC_PM = {"cartpole_swingup": 40, "finger_spin": 66, "walker_walk": 12, "cheetah_run": 15}
-PIXEL_SAC_PM |= {"reacher_easy": 30, "ball_in_cup_catch": 63}
-STATE_SAC_100K = {
-    "cartpole_swingup": (835, 22),
-    "finger_spin": (811, 46),
-    "walker_walk": (891, 82),
-    "cheetah_run": (616, 18),
-    "reacher_easy": (746, 25),
-    "ball_in_cup_catch": (746, 91),
-}
-CURL_100K_PM = {"cartpole_swingup": 146}  # the spread the calibration is read against
-
-
-def published(task: str, obs_type: str, objective: str) -> str:
-    """The published 100k-frame return of the baseline this row's preset reproduces, or a dash
-    (SimSR's paper gives curves only; the L2-head ablation `none` has no published twin)."""
-    if obs_type == "states" and objective in ("none-identity", "none") and task in STATE_SAC_100K:
-        mean, pm = STATE_SAC_100K[task]
-        return f"State SAC {mean} ± {pm}"
-    if obs_type != "pixels":
-        return "—"
-    if objective == "none-sacae" and task in PIXEL_SAC_100K:
-        return f"pixel SAC {PIXEL_SAC_100K[task]} ± {PIXEL_SAC_PM[task]} (its 500k row)"
-    if objective == "curl" and task in PUBLISHED_100K:
-        pm = f" ± {CURL_100K_PM[task]}" if task in CURL_100K_PM else ""
-        return f"CURL {PUBLISHED_100K[task]['CURL']}{pm}"
-    return "—"
 
 
 def load_runs(results_dir: Path) -> dict[tuple[str, str], list[dict]]:

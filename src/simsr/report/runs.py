@@ -26,6 +26,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from simsr.errors import SimSRError
+from simsr.report.published import published
 
 SEED_PART = re.compile(r"seed(\d+)")
 
@@ -42,6 +43,8 @@ class Run:
     frames: np.ndarray  # environment frames of each evaluation, increasing
     returns: np.ndarray  # mean evaluation return at each of them
     source: Path  # the run directory or the record's CSV
+    objective: str | None = None  # its name in conf/agent/objective/, where the input says
+    obs_type: str | None = None  # pixels | states, where the input says
 
 
 def method_label(run_name: str, task: str) -> str:
@@ -109,6 +112,10 @@ def _select(cfg, key: str):
         return None
 
 
+def _text(value) -> str | None:
+    return None if value is None else str(value)
+
+
 def load_run_dir(run_dir: Path) -> Run:
     cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
     domain, task_name, seed = (_select(cfg, k) for k in ("env.domain", "env.task", "seed"))
@@ -121,7 +128,9 @@ def load_run_dir(run_dir: Path) -> Run:
         objective = _select(cfg, "agent.objective.name") or run_dir.parent.name
         run_name = f"{experiment}/{objective}/seed{seed}"
     frames, returns = read_curve(run_dir / "eval.csv")
-    return Run(task, method_label(str(run_name), task), int(seed), frames, returns, run_dir)
+    label = method_label(str(run_name), task)
+    kind = _text(_select(cfg, "agent.objective.name")), _text(_select(cfg, "env.obs_type"))
+    return Run(task, label, int(seed), frames, returns, run_dir, *kind)
 
 
 def load_record(csv_path: Path) -> Run:
@@ -137,7 +146,8 @@ def load_record(csv_path: Path) -> Run:
     if seed is None:
         seed = int(SEED_PART.fullmatch(csv_path.stem).group(1))
     frames, returns = read_curve(csv_path)
-    return Run(task, method, int(seed), frames, returns, csv_path)
+    kind = _text(meta.get("objective")), _text(meta.get("obs_type"))
+    return Run(task, method, int(seed), frames, returns, csv_path, *kind)
 
 
 def find(path: Path) -> tuple[list[Path], list[Path], list[str]]:
@@ -247,11 +257,14 @@ def frames_label(frames: int) -> str:
 def table(runs: list[Run], frames: list[int]) -> str:
     """Markdown: one row per (task, method), one column per frame budget: the mean over seeds
     of each seed's return there (:func:`value_at`), ± its standard error, (number of seeds that
-    reached it)."""
+    reached it); last, the published 100k-frame return of the baseline the row reproduces
+    (:mod:`simsr.report.published`; a dash where there is none, or its seeds disagree on what
+    they are)."""
     groups: dict[tuple[str, str], list[Run]] = {}
     for run in runs:
         groups.setdefault((run.task, run.method), []).append(run)
     header = ["task", "method", "seeds", *(f"return at {frames_label(f)} frames" for f in frames)]
+    header.append("published @ 100k")
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for (task, method), group in sorted(groups.items()):
         cells = [task, method, str(len(group))]
@@ -262,5 +275,7 @@ def table(runs: list[Run], frames: list[int]) -> str:
                 continue
             mean, se, n = mean_se(values)
             cells.append(f"{mean:.1f} ± {'—' if n < 2 else f'{se:.1f}'} ({n})")
+        kinds = {(run.obs_type, run.objective) for run in group}
+        cells.append(published(task, *kinds.pop()) if len(kinds) == 1 else "—")
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
