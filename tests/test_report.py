@@ -253,32 +253,39 @@ def test_table_means_standard_errors_interpolation_and_early_stops(hand):
     assert text.splitlines()[0].endswith("| published @ 100k |")
 
 
-def test_the_tables_published_column_follows_the_objective_and_observations_not_the_label(tmp_path):
-    """The published twin comes from each record's objective and obs_type: a variant's label
-    (none-sacae-bf16) keeps its baseline's number, a label that only starts like one (none)
-    does not get it, a states run gets State SAC, and seeds that disagree get a dash."""
+def test_the_tables_published_column_follows_each_runs_objective_observations_and_background(tmp_path):
+    """The published twin comes from each record's objective, obs_type and background, not its
+    label: a variant (none-sacae-bf16) keeps its baseline's number, SimSR's L2-head ablation
+    `none` from pixels has none, a states run gets State SAC, a run on video backgrounds gets no
+    clean-background number, and seeds that stand for different baselines get a dash."""
     results = tmp_path / "benchmarks" / "results"
-    bf16 = write_record(results, "none-sacae-bf16", 1, {0: 5.0, 100_000: 250.0})
-    write_record(results, "none", 1, {0: 5.0, 100_000: 260.0})
-    write_record(results, "curl", 1, {0: 5.0, 100_000: 500.0})
-    states = write_record(results, "none-identity", 1, {0: 5.0, 100_000: 850.0}, "cartpole_swingup_states")
-    mixed = [write_record(results, "mixed", s, {0: 5.0, 100_000: 1.0}) for s in (1, 2)]
-    for path, changes in [
-        (bf16, {"objective": "none-sacae", "variant": "bf16"}),
-        (states, {"obs_type": "states", "run_name": "cartpole_swingup_states/none-identity/seed1"}),
-        (mixed[1], {"objective": "none-sacae"}),
-    ]:
-        meta = json.loads(path.with_suffix(".json").read_text())
-        path.with_suffix(".json").write_text(json.dumps(meta | changes))
-    text = runs_lib.table(runs_lib.load([results]), [100_000])
-    last = {
-        tuple(c.strip() for c in line.strip("|").split("|")[:2]): line.strip("|").split("|")[-1].strip()
-        for line in text.splitlines()[2:]
+    curve = {0: 5.0, 100_000: 250.0}
+    changes = {
+        write_record(results, "none-sacae-bf16", 1, curve): {"objective": "none-sacae", "variant": "bf16"},
+        write_record(results, "none", 1, curve): {},
+        write_record(results, "curl", 1, curve): {"background": "none"},
+        write_record(results, "curl", 1, curve, "cartpole_swingup_natural"): {
+            "background": "video",
+            "run_name": "cartpole_swingup_natural/curl/seed1",
+        },
+        write_record(results, "none-identity", 1, curve, "cartpole_swingup_states"): {
+            "objective": "none-identity",
+            "obs_type": "states",
+            "run_name": "cartpole_swingup_states/none-identity/seed1",
+        },
+        write_record(results, "mixed", 1, curve): {"objective": "curl"},
+        write_record(results, "mixed", 2, curve): {"objective": "none-sacae"},
     }
-    assert last == {
+    for path, change in changes.items():
+        meta = json.loads(path.with_suffix(".json").read_text())
+        path.with_suffix(".json").write_text(json.dumps(meta | change))
+    text = runs_lib.table(runs_lib.load([results]), [100_000])
+    cells = [[c.strip() for c in line.strip().strip("|").split("|")] for line in text.splitlines()[2:]]
+    assert {(c[0], c[1]): c[-1] for c in cells} == {
         ("cartpole_swingup", "none-sacae-bf16"): "pixel SAC 419 ± 40 (its 500k row)",
         ("cartpole_swingup", "none"): "—",
         ("cartpole_swingup", "curl"): "CURL 582 ± 146",
+        ("cartpole_swingup", "natural/curl"): "—",
         ("cartpole_swingup", "states/none-identity"): "State SAC 835 ± 22",
         ("cartpole_swingup", "mixed"): "—",
     }

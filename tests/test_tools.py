@@ -12,6 +12,7 @@ import subprocess
 import sys
 
 from conftest import REPO, compose
+from simsr import status as run_status
 
 TOOLS = REPO / "tools"
 
@@ -360,6 +361,9 @@ def test_a_run_outside_the_work_tree_is_recorded_from_home_and_found_again(tmp_p
     argv = bench.resume_argv(found_meta, results)
     assert argv[argv.index("--run-dir") + 1] == str(run_dir) and "--resumed" in argv
     assert argv[argv.index("--variant") + 1] == "t" and argv[argv.index("--") + 1 :] == overrides
+    with run_status.locked(run_dir):  # a trainer still in it: left to finish, not started twice
+        assert bench.unfinished_runs(results) == []
+    assert len(bench.unfinished_runs(results)) == 1
 
     meta["complete"] = True  # a finished run is left alone
     path.write_text(json.dumps(meta))

@@ -50,6 +50,7 @@ import sys
 import time
 from pathlib import Path
 
+from simsr import status as run_status
 from simsr.atomic import atomic_write
 from simsr.config import compose  # the config `python -m simsr.train` composes
 from simsr.provenance import git_info, machine_info
@@ -193,6 +194,7 @@ def record(
         "experiment": args.experiment,
         "task": f"{cfg.env.domain}_{cfg.env.task}",
         "obs_type": cfg.env.obs_type,
+        "background": cfg.env.background,
         "action_repeat": cfg.env.action_repeat,
         "objective": objective,
         "variant": args.variant,
@@ -425,13 +427,15 @@ def main(argv=None) -> int:
 
 
 def unfinished_runs(results_dir: Path) -> list[tuple[Path, dict]]:
-    """Records of runs not complete whose run directory (as recorded) still exists here."""
+    """Records of runs not complete whose run directory (as recorded) still exists here and
+    no trainer holds now (one still training is left to finish)."""
     found = []
     for path in sorted(results_dir.glob("*/*/seed*.json")):
         meta = json.loads(path.read_text())
         if meta.get("complete") or not meta.get("run_dir"):
             continue
-        if (local_path(meta["run_dir"]) / "checkpoints").is_dir():
+        run_dir = local_path(meta["run_dir"])
+        if (run_dir / "checkpoints").is_dir() and not run_status.in_use(run_dir):
             found.append((path, meta))
     return found
 

@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from simsr.report import runs as report_runs
-from simsr.report.published import PUBLISHED_100K, published
+from simsr.report.published import from_pixels, published_for_seeds
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS_DIR = REPO / "benchmarks" / "results"
@@ -149,7 +149,9 @@ def row(experiment: str, runs: list[dict]) -> dict:
             if v
         ),
         "encoder_update": first.get("encoder_update") or "—",
-        "published": published(first["task"], first.get("obs_type", "pixels"), first["objective"]),
+        "published": published_for_seeds(
+            first["task"], [(m.get("objective"), m.get("obs_type"), m.get("background")) for m in runs]
+        ),
         "seeds": seeds,
         "at_100k": fmt_mean_se([m["_at_100k"] for m in done]),
         "last": finals or "—",
@@ -218,9 +220,8 @@ def render(results_dir: Path) -> str:
     )
     published = []
     for task in dict.fromkeys(r["experiment"] for r in rows):
-        if task in PUBLISHED_100K:
-            ref = ", ".join(f"{k} {v}" for k, v in PUBLISHED_100K[task].items())
-            published.append(f"- {task}: {ref}")
+        if refs := from_pixels(task):
+            published.append(f"- {task}: {', '.join(refs)}")
     if published:
         lines.append("")
         lines.append(

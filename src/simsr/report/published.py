@@ -1,55 +1,89 @@
 """Published 100k-frame returns on the PlaNet benchmark, and the one each of our presets reproduces.
 
 CURL, SAC+AE, pixel SAC and State SAC: the CURL paper (Laskin et al. 2020), Table 1; DrQ: the
-DrQ paper (Kostrikov et al. 2021), Table 1. CURL's Pixel SAC row at 100k repeats its 500k row
-digit for digit (docs/objectives.md, "The published columns"), hence the mark on it. SimSR's
-paper gives curves only, and our ablations and variants of an objective have no published twin.
+DrQ paper (Kostrikov et al. 2021), Table 1; each (mean, ± as published). CURL's Pixel SAC row at
+100k repeats its 500k row digit for digit (docs/objectives.md, "The published columns"), hence
+the mark on it. All were measured on the suite's own backgrounds. SimSR's paper gives curves
+only, and our ablations of an objective have no published twin.
 """
 
 from __future__ import annotations
 
-# Mean episode return at 100k environment frames, from pixels.
-PUBLISHED_100K = {
-    "finger_spin": {"CURL": 767, "DrQ": 901, "SAC+AE": 740},
-    "cartpole_swingup": {"CURL": 582, "DrQ": 759, "SAC+AE": 311, "pixel SAC": 419},
-    "reacher_easy": {"CURL": 538, "DrQ": 601, "SAC+AE": 274},
-    "cheetah_run": {"CURL": 299, "DrQ": 344, "SAC+AE": 267},
-    "walker_walk": {"CURL": 403, "DrQ": 612, "SAC+AE": 394},
-    "ball_in_cup_catch": {"CURL": 769, "DrQ": 913, "SAC+AE": 391},
+CURL_100K = {
+    "finger_spin": (767, 56),
+    "cartpole_swingup": (582, 146),
+    "reacher_easy": (538, 233),
+    "cheetah_run": (299, 48),
+    "walker_walk": (403, 24),
+    "ball_in_cup_catch": (769, 43),
 }
-
-# (mean, ± as published) at 100k frames, CURL paper Table 1.
+DRQ_100K = {
+    "finger_spin": (901, 104),
+    "cartpole_swingup": (759, 92),
+    "reacher_easy": (601, 213),
+    "cheetah_run": (344, 67),
+    "walker_walk": (612, 164),
+    "ball_in_cup_catch": (913, 53),
+}
+SAC_AE_100K = {
+    "finger_spin": (740, 64),
+    "cartpole_swingup": (311, 11),
+    "reacher_easy": (274, 14),
+    "cheetah_run": (267, 24),
+    "walker_walk": (394, 22),
+    "ball_in_cup_catch": (391, 82),
+}
 PIXEL_SAC_100K = {
-    "cartpole_swingup": (419, 40),
     "finger_spin": (179, 66),
-    "walker_walk": (42, 12),
-    "cheetah_run": (197, 15),
+    "cartpole_swingup": (419, 40),
     "reacher_easy": (145, 30),
+    "cheetah_run": (197, 15),
+    "walker_walk": (42, 12),
     "ball_in_cup_catch": (312, 63),
 }
 STATE_SAC_100K = {
-    "cartpole_swingup": (835, 22),
     "finger_spin": (811, 46),
-    "walker_walk": (891, 82),
-    "cheetah_run": (616, 18),
+    "cartpole_swingup": (835, 22),
     "reacher_easy": (746, 25),
+    "cheetah_run": (616, 18),
+    "walker_walk": (891, 82),
     "ball_in_cup_catch": (746, 91),
 }
-CURL_100K_PM = {"cartpole_swingup": 146}  # the spread the calibration is read against
+PIXEL_SAC_MARK = " (its 500k row)"
 
 
-def published(task: str, obs_type: str | None, objective: str | None) -> str:
+def _value(name: str, table: dict, task: str, mark: str = "") -> str:
+    mean, pm = table[task]
+    return f"{name} {mean} ± {pm}{mark}"
+
+
+def published(task: str, objective: str | None, obs_type: str | None, background: str | None) -> str:
     """The published 100k-frame return of the baseline that ``objective`` (a name in
-    conf/agent/objective/) reproduces on ``task`` from ``obs_type`` observations, or a dash."""
+    conf/agent/objective/) reproduces on ``task`` from ``obs_type`` observations, or a dash.
+    ``background`` None (a record written before records named it: all were on the suite's
+    own backgrounds) counts as ``none``."""
+    if background not in (None, "none"):
+        return "—"
     if obs_type == "states" and objective in ("none-identity", "none") and task in STATE_SAC_100K:
-        mean, pm = STATE_SAC_100K[task]
-        return f"State SAC {mean} ± {pm}"
+        return _value("State SAC", STATE_SAC_100K, task)
     if obs_type != "pixels":
         return "—"
     if objective == "none-sacae" and task in PIXEL_SAC_100K:
-        mean, pm = PIXEL_SAC_100K[task]
-        return f"pixel SAC {mean} ± {pm} (its 500k row)"
-    if objective == "curl" and task in PUBLISHED_100K:
-        pm = f" ± {CURL_100K_PM[task]}" if task in CURL_100K_PM else ""
-        return f"CURL {PUBLISHED_100K[task]['CURL']}{pm}"
+        return _value("pixel SAC", PIXEL_SAC_100K, task, PIXEL_SAC_MARK)
+    if objective == "curl" and task in CURL_100K:
+        return _value("CURL", CURL_100K, task)
     return "—"
+
+
+def published_for_seeds(task: str, kinds: list[tuple[str | None, str | None, str | None]]) -> str:
+    """:func:`published` for a row of seeds, each given as (objective, obs_type, background): a
+    dash where they differ, since the row then stands for no one baseline."""
+    distinct = set(kinds)
+    return published(task, *distinct.pop()) if len(distinct) == 1 else "—"
+
+
+def from_pixels(task: str) -> list[str]:
+    """Every published 100k-frame return from pixels on ``task``, e.g. ``"DrQ 759 ± 92"``."""
+    tables = [("CURL", CURL_100K, ""), ("DrQ", DRQ_100K, ""), ("SAC+AE", SAC_AE_100K, "")]
+    tables.append(("pixel SAC", PIXEL_SAC_100K, PIXEL_SAC_MARK))
+    return [_value(name, table, task, mark) for name, table, mark in tables if task in table]

@@ -26,7 +26,7 @@ import numpy as np
 from omegaconf import OmegaConf
 
 from simsr.errors import SimSRError
-from simsr.report.published import published
+from simsr.report.published import published_for_seeds
 
 SEED_PART = re.compile(r"seed(\d+)")
 
@@ -45,6 +45,7 @@ class Run:
     source: Path  # the run directory or the record's CSV
     objective: str | None = None  # its name in conf/agent/objective/, where the input says
     obs_type: str | None = None  # pixels | states, where the input says
+    background: str | None = None  # none | video, where the input says
 
 
 def method_label(run_name: str, task: str) -> str:
@@ -128,9 +129,17 @@ def load_run_dir(run_dir: Path) -> Run:
         objective = _select(cfg, "agent.objective.name") or run_dir.parent.name
         run_name = f"{experiment}/{objective}/seed{seed}"
     frames, returns = read_curve(run_dir / "eval.csv")
-    label = method_label(str(run_name), task)
-    kind = _text(_select(cfg, "agent.objective.name")), _text(_select(cfg, "env.obs_type"))
-    return Run(task, label, int(seed), frames, returns, run_dir, *kind)
+    return Run(
+        task,
+        method_label(str(run_name), task),
+        int(seed),
+        frames,
+        returns,
+        run_dir,
+        objective=_text(_select(cfg, "agent.objective.name")),
+        obs_type=_text(_select(cfg, "env.obs_type")),
+        background=_text(_select(cfg, "env.background")),
+    )
 
 
 def load_record(csv_path: Path) -> Run:
@@ -146,8 +155,17 @@ def load_record(csv_path: Path) -> Run:
     if seed is None:
         seed = int(SEED_PART.fullmatch(csv_path.stem).group(1))
     frames, returns = read_curve(csv_path)
-    kind = _text(meta.get("objective")), _text(meta.get("obs_type"))
-    return Run(task, method, int(seed), frames, returns, csv_path, *kind)
+    return Run(
+        task,
+        method,
+        int(seed),
+        frames,
+        returns,
+        csv_path,
+        objective=_text(meta.get("objective")),
+        obs_type=_text(meta.get("obs_type")),
+        background=_text(meta.get("background")),
+    )
 
 
 def find(path: Path) -> tuple[list[Path], list[Path], list[str]]:
@@ -275,7 +293,7 @@ def table(runs: list[Run], frames: list[int]) -> str:
                 continue
             mean, se, n = mean_se(values)
             cells.append(f"{mean:.1f} ± {'—' if n < 2 else f'{se:.1f}'} ({n})")
-        kinds = {(run.obs_type, run.objective) for run in group}
-        cells.append(published(task, *kinds.pop()) if len(kinds) == 1 else "—")
+        kinds = [(run.objective, run.obs_type, run.background) for run in group]
+        cells.append(published_for_seeds(task, kinds))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
