@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.ticker import EngFormatter
 
 from simsr.report.runs import Run
 
@@ -31,11 +32,13 @@ def curve(runs: list[Run]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarr
 
 
 def method_colors(methods) -> dict[str, tuple]:
-    """The same colour for a method in every panel."""
+    """The same colour for a method in every panel, and a different one for each method (up
+    to 20 of them)."""
     from matplotlib import colormaps
 
-    palette = colormaps["tab10"].colors
-    return {m: palette[i % len(palette)] for i, m in enumerate(sorted(set(methods)))}
+    names = sorted(set(methods))
+    palette = colormaps["tab10" if len(names) <= 10 else "tab20"].colors
+    return {m: palette[i % len(palette)] for i, m in enumerate(names)}
 
 
 def curves(runs: list[Run], max_columns: int = 4) -> Figure:
@@ -57,6 +60,7 @@ def curves(runs: list[Run], max_columns: int = 4) -> Figure:
             )
         ax.set_title(task)
         ax.set_xlabel("environment frames")
+        ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 20k, not 20000: labels that fit
         ax.set_ylabel("episode return")
         ax.grid(alpha=0.3)
         ax.legend(fontsize="small")
