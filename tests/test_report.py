@@ -247,7 +247,7 @@ def test_table_means_standard_errors_interpolation_and_early_stops(hand):
         "—",
         "—",  # SimSR's paper gives curves only
     ]
-    assert cells[("walker_walk", "states/none")] == ["1", "900.0 ± — (1)", "—", "—", "State SAC 891 ± 82"]
+    assert cells[("walker_walk", "states/none")] == ["1", "900.0 ± — (1)", "—", "—", "—"]
     assert cells[("finger_spin", "simsr")] == ["2", "600.0 ± 200.0 (2)", "—", "—", "—"]
     assert "return at 1.5k frames" in text.splitlines()[0]
     assert text.splitlines()[0].endswith("| published @ 100k |")
@@ -256,12 +256,19 @@ def test_table_means_standard_errors_interpolation_and_early_stops(hand):
 def test_the_tables_published_column_follows_each_runs_objective_observations_and_background(tmp_path):
     """The published twin comes from each record's objective, obs_type and background, not its
     label: a variant (none-sacae-bf16) keeps its baseline's number, SimSR's L2-head ablation
-    `none` from pixels has none, a states run gets State SAC, a run on video backgrounds gets no
+    `none` has none (from pixels here, from states in the table test), a states run of the
+    identity encoder gets State SAC, a run on video backgrounds gets no
     clean-background number, and seeds that stand for different baselines get a dash."""
     results = tmp_path / "benchmarks" / "results"
     curve = {0: 5.0, 100_000: 250.0}
     changes = {
         write_record(results, "none-sacae-bf16", 1, curve): {"objective": "none-sacae", "variant": "bf16"},
+        # a later seed that names the background the first one's record left out: one baseline
+        write_record(results, "none-sacae-bf16", 2, curve): {
+            "objective": "none-sacae",
+            "variant": "bf16",
+            "background": "none",
+        },
         write_record(results, "none", 1, curve): {},
         write_record(results, "curl", 1, curve): {"background": "none"},
         write_record(results, "curl", 1, curve, "cartpole_swingup_natural"): {

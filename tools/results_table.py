@@ -215,7 +215,8 @@ def render(results_dir: Path) -> str:
         "Return: each seed's mean over its evaluation episodes (deterministic policy), then "
         "mean ± standard error over seeds. Frames are environment frames (agent steps × action repeat). "
         "Published: the CURL paper's Table 1 value for the baseline the row's preset reproduces "
-        "(± as published, seeds and spread unstated for the baselines); its pixel SAC row at 100k "
+        "(± as published: a standard deviation over 10 seeds for CURL, seeds and spread unstated "
+        "for the baselines); its pixel SAC row at 100k "
         "repeats its 500k row (docs/objectives.md)."
     )
     published = []

@@ -37,7 +37,9 @@ def method_colors(methods) -> dict[str, tuple]:
     from matplotlib import colormaps
 
     names = sorted(set(methods))
-    palette = colormaps["tab10" if len(names) <= 10 else "tab20"].colors
+    palette = colormaps["tab10"].colors
+    if len(names) > 10:  # tab20 pairs a dark and a light shade of each hue: the darks first
+        palette = colormaps["tab20"].colors[0::2] + colormaps["tab20"].colors[1::2]
     return {m: palette[i % len(palette)] for i, m in enumerate(names)}
 
 

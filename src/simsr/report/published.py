@@ -60,11 +60,11 @@ def _value(name: str, table: dict, task: str, mark: str = "") -> str:
 def published(task: str, objective: str | None, obs_type: str | None, background: str | None) -> str:
     """The published 100k-frame return of the baseline that ``objective`` (a name in
     conf/agent/objective/) reproduces on ``task`` from ``obs_type`` observations, or a dash.
-    ``background`` None (a record written before records named it: all were on the suite's
-    own backgrounds) counts as ``none``."""
+    State SAC is ``none-identity`` (the state itself as the latent), not ``none`` (SimSR's
+    learned L2 head on it). ``background`` None counts as ``none``."""
     if background not in (None, "none"):
         return "—"
-    if obs_type == "states" and objective in ("none-identity", "none") and task in STATE_SAC_100K:
+    if obs_type == "states" and objective == "none-identity" and task in STATE_SAC_100K:
         return _value("State SAC", STATE_SAC_100K, task)
     if obs_type != "pixels":
         return "—"
@@ -77,8 +77,12 @@ def published(task: str, objective: str | None, obs_type: str | None, background
 
 def published_for_seeds(task: str, kinds: list[tuple[str | None, str | None, str | None]]) -> str:
     """:func:`published` for a row of seeds, each given as (objective, obs_type, background): a
-    dash where they differ, since the row then stands for no one baseline."""
-    distinct = set(kinds)
+    dash where they differ, since the row then stands for no one baseline. A missing obs_type or
+    background is read as ``pixels`` or ``none``: records from before they were written were
+    all pixel runs on the suite's own backgrounds."""
+    distinct = {
+        (objective, obs_type or "pixels", background or "none") for objective, obs_type, background in kinds
+    }
     return published(task, *distinct.pop()) if len(distinct) == 1 else "—"
 
 
