@@ -159,6 +159,34 @@ def test_targets_wait_for_their_update_period():
     assert changed(before, after, "critic.")
 
 
+def adam_steps(agent, role) -> int:
+    """How many steps the role's Adam has taken (0 before its first)."""
+    counts = {int(state["step"]) for state in agent.role_optimizers[role].state.values()}
+    assert len(counts) <= 1, counts
+    return counts.pop() if counts else 0
+
+
+@pytest.mark.parametrize("seed_end_updates, updates, actor_steps", [(0, 2, 1), (3, 3, 3)])
+def test_seed_end_updates_run_sac_aes_burst_on_its_schedule(seed_end_updates, updates, actor_steps):
+    """agent.seed_end_updates=N: the first training step makes N updates, each with the actor,
+    temperature and target steps too (SAC-AE's burst, its step counter standing still); the
+    next step is one update on the usual schedule. 0: one update per step from the first."""
+    agent, _ = make_agent([f"agent.seed_end_updates={seed_end_updates}"])
+    target_moves = []
+    move_targets = agent.update_targets
+    agent.update_targets = lambda: (target_moves.append(agent.update_count), move_targets())
+    # the burst draws its batches within one training step, from a loader of ``updates`` batches
+    fit_updates(agent, random_batch(), updates)
+    assert int(agent.num_updates) == updates == adam_steps(agent, "critic")
+    assert adam_steps(agent, "actor") == adam_steps(agent, "alpha") == actor_steps == len(target_moves)
+    if seed_end_updates:
+        before = snapshot(agent)
+        fit_updates(agent, random_batch(), 1)  # update 3: odd, so no actor or target step
+        assert int(agent.num_updates) == updates + 1 and adam_steps(agent, "critic") == 1
+        assert adam_steps(agent, "actor") == 0 and len(target_moves) == actor_steps
+        assert not changed(before, snapshot(agent), "critic_target.")
+
+
 def test_actor_loss_never_changes_conv_weights():
     # Freeze every optimiser but the actor's and temperature's: the trunk must not move at all.
     agent, _ = make_agent(

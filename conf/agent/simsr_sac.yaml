@@ -25,6 +25,11 @@ critic:
   encoder_tau: 0.05          # momentum encoder EMA
   target_update_every: 2
 
+# Updates made at once when the seed steps end, in place of that step's one, each with the actor,
+# temperature and target steps too: SAC-AE's code (its init_steps, 1000). 0: one update per step
+# from the first (the paper, the official SimSR code, CURL, DrQ).
+seed_end_updates: 0
+
 # How the value loss and the representation loss (SimSR + NLL) train the shared encoder:
 # per_loss: each takes its own Adam step on it (Algorithm 1's separate lines; official code),
 #   both gradients taken from one encoder pass;

@@ -170,18 +170,31 @@ class SimSRAgent(L.LightningModule):
         See docs/objectives.md.
         """
         optimizers = self.optimizers_by_role()
+        if self.update_count == 0 and self.cfg.seed_end_updates > 0:
+            # SAC-AE's burst when the seed steps end (agent.seed_end_updates): its schedule is
+            # keyed to the environment step, which stands still through the burst, so every
+            # update of it also trains the actor and temperature and moves the targets
+            for _ in range(self.cfg.seed_end_updates - 1):
+                self.update(dataloader_iter, optimizers, every_schedule=True)
+            return self.update(dataloader_iter, optimizers, every_schedule=True)
+        return self.update(dataloader_iter, optimizers)
+
+    def update(self, dataloader_iter, optimizers: dict, every_schedule: bool = False) -> dict:
+        """One update: critic and representation, then the actor and temperature and the
+        targets on their schedules (every ``update_every`` updates; each one if
+        ``every_schedule``); -> the metrics of the update."""
         update = self.update_count
 
         batch = self.sample_batch(dataloader_iter)  # B_i ~ D
         # train value function (SAC) and encoder + dynamics (Eqs. batchwise_mse_loss, dynamics_loss)
         value = self.update_strategy.step(self, batch, optimizers, self.manual_backward)
 
-        if update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
+        if every_schedule or update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
             actor_loss, alpha_loss, actor_metrics = self.actor_loss(value.actor_features, value.actor_z)
             step([optimizers["actor"], optimizers["alpha"]], actor_loss + alpha_loss, self.manual_backward)
             self.last_actor_metrics = actor_metrics
 
-        if update % self.cfg.critic.target_update_every == 0:
+        if every_schedule or update % self.cfg.critic.target_update_every == 0:
             self.update_targets()
 
         self.num_updates += 1

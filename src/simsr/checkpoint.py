@@ -361,6 +361,7 @@ ADDED_KEYS = {
     "env.background_eval_source": None,
     "env.background_grayscale": True,
     "agent.augment": "none",
+    "agent.seed_end_updates": 0,
 }
 
 

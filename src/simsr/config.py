@@ -139,6 +139,7 @@ class AgentConfig:
     actor: ActorConfig = MISSING
     critic: CriticConfig = MISSING
     encoder_update: EncoderUpdate = MISSING
+    seed_end_updates: int = rule(ge=0)  # SAC-AE's burst when seeding ends; 0: none
     optim: OptimConfig = MISSING
     precision: Precision = MISSING
     channels_last: bool = MISSING
