@@ -145,6 +145,7 @@ VALUE_CASES = [
     ("agent.critic.target_tau=0.0", ["(0.0, 1.0]", "got 0.0"]),
     ("agent.critic.encoder_tau=1.5", ["(0.0, 1.0]", "got 1.5"]),
     ("agent.critic.target_update_every=0", [">= 1", "got 0"]),
+    ("agent.seed_end_updates=-1", [">= 0", "got -1"]),
     ("agent.optim.critic_lr=0.0", ["(0.0, 1.0]", "got 0.0"]),
     ("agent.optim.alpha_lr=nan", ["(0.0, 1.0]", "got nan"]),
     ("agent.optim.objective_weight_decay=-1.0", [">= 0.0", "got -1.0"]),
