@@ -166,25 +166,27 @@ def adam_steps(agent, role) -> int:
     return counts.pop() if counts else 0
 
 
-@pytest.mark.parametrize("seed_end_updates, updates, actor_steps", [(0, 2, 1), (3, 3, 3)])
-def test_seed_end_updates_run_sac_aes_burst_on_its_schedule(seed_end_updates, updates, actor_steps):
+@pytest.mark.parametrize("seed_end_updates, updates, steps", [(0, 2, 2), (4, 4, 1)])
+def test_seed_end_updates_run_sac_aes_burst_on_its_schedule(seed_end_updates, updates, steps):
     """agent.seed_end_updates=N: the first training step makes N updates, each with the actor,
     temperature and target steps too (SAC-AE's burst, its step counter standing still); the
-    next step is one update on the usual schedule. 0: one update per step from the first."""
+    next steps are one update each on the usual schedule. 0: one update per step from the first."""
     agent, _ = make_agent([f"agent.seed_end_updates={seed_end_updates}"])
     target_moves = []
     move_targets = agent.update_targets
     agent.update_targets = lambda: (target_moves.append(agent.update_count), move_targets())
     # the burst draws its batches within one training step, from a loader of ``updates`` batches
-    fit_updates(agent, random_batch(), updates)
+    trainer = fit_updates(agent, random_batch(), updates)
+    assert trainer.fit_loop.epoch_loop.batch_progress.total.completed == steps
     assert int(agent.num_updates) == updates == adam_steps(agent, "critic")
+    actor_steps = updates if seed_end_updates else 1  # every 2 updates, from update 0
     assert adam_steps(agent, "actor") == adam_steps(agent, "alpha") == actor_steps == len(target_moves)
     if seed_end_updates:
         before = snapshot(agent)
-        fit_updates(agent, random_batch(), 1)  # update 3: odd, so no actor or target step
-        assert int(agent.num_updates) == updates + 1 and adam_steps(agent, "critic") == 1
-        assert adam_steps(agent, "actor") == 0 and len(target_moves) == actor_steps
-        assert not changed(before, snapshot(agent), "critic_target.")
+        fit_updates(agent, random_batch(), 2)  # updates 4 and 5: the actor and targets on 4 only
+        assert int(agent.num_updates) == updates + 2 and adam_steps(agent, "critic") == 2
+        assert adam_steps(agent, "actor") == 1 and target_moves == [0, 1, 2, 3, 4]
+        assert changed(before, snapshot(agent), "critic_target.")
 
 
 def test_actor_loss_never_changes_conv_weights():

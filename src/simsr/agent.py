@@ -161,7 +161,8 @@ class SimSRAgent(L.LightningModule):
     # ------------------------------------------------------------------ the update
 
     def training_step(self, dataloader_iter):
-        """One update of Algorithm 1 (SimSR + SAC), after the collector has recorded a step.
+        """One update of Algorithm 1 (SimSR + SAC), after the collector has recorded a step
+        (the first step of a run with ``agent.seed_end_updates``: that many updates).
 
         The batch is drawn here, not prefetched by Lightning, so that it is sampled after the
         latest transition was added (as in Algorithm 1) and a resumed run samples exactly what

@@ -2,7 +2,9 @@
 
 Every loop over environment steps (the seed steps, an evaluation's episodes, the training
 loop's one step per update) reads it after each step, so that a signal is served within one
-environment step, whatever the run is doing; the Checkpointer then saves and stops the run.
+environment step, whatever the run is doing (the one exception: ``agent.seed_end_updates``'
+burst, one training step of that many updates, is served after it); the Checkpointer then
+saves and stops the run.
 """
 
 from __future__ import annotations
