@@ -390,3 +390,22 @@ def test_the_speed_column_marks_channels_last_only_where_there_are_images():
     pixels = table.row("cartpole_swingup", [{**base, "obs_type": "pixels"}])
     assert (states["speed"], states["task"]) == ("fp32", "cartpole_swingup (states)")
     assert (pixels["speed"], pixels["task"]) == ("fp32/cl", "cartpole_swingup")
+
+
+def test_physics_digest_finds_the_same_physics_the_same_and_a_nudged_state_apart(tmp_path, capsys):
+    digest = load_tool("physics_digest")
+    for out in ("a", "b"):
+        (tmp_path / out).mkdir()
+        info = digest.rollouts("cartpole_swingup", 8, 2, 1, tmp_path / out)
+        assert info["episodes"] == 2 and info["action_repeat"] == 8
+    assert digest.compare(tmp_path / "a", tmp_path / "b") == 0
+    assert "0 episodes part" in capsys.readouterr().out
+
+    import numpy as np
+
+    with np.load(tmp_path / "b" / "cartpole_swingup.npz") as saved:
+        states, rewards, info = saved["states"].copy(), saved["rewards"], saved["info"]
+    states[1, 3:, 0] += 1e-3  # episode 2 parts at agent step 3
+    np.savez(tmp_path / "b" / "cartpole_swingup.npz", states=states, rewards=rewards, info=info)
+    assert digest.compare(tmp_path / "a", tmp_path / "b") == 1
+    assert "1 episodes part by > 1e-06 at agent step 3-3" in capsys.readouterr().out
