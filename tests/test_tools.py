@@ -393,19 +393,54 @@ def test_the_speed_column_marks_channels_last_only_where_there_are_images():
 
 
 def test_physics_digest_finds_the_same_physics_the_same_and_a_nudged_state_apart(tmp_path, capsys):
+    import numpy as np
+    import pytest
+
     digest = load_tool("physics_digest")
-    for out in ("a", "b"):
+    for out, seed in (("a", 1), ("b", 1), ("other_seed", 2)):
         (tmp_path / out).mkdir()
-        info = digest.rollouts("cartpole_swingup", 8, 2, 1, tmp_path / out)
-        assert info["episodes"] == 2 and info["action_repeat"] == 8
-    assert digest.compare(tmp_path / "a", tmp_path / "b") == 0
+        info = digest.rollouts("cartpole_swingup", 8, 2, seed, tmp_path / out)
+        assert (info["episodes"], info["action_repeat"], info["seed"]) == (2, 8, seed)
+    a, b, saved = tmp_path / "a", tmp_path / "b", tmp_path / "b" / "cartpole_swingup.npz"
+    assert digest.compare(a, b) == 0
     assert "0 episodes part" in capsys.readouterr().out
 
-    import numpy as np
+    with np.load(saved) as f:
+        original = {k: f[k].copy() for k in ("states", "rewards", "info")}
 
-    with np.load(tmp_path / "b" / "cartpole_swingup.npz") as saved:
-        states, rewards, info = saved["states"].copy(), saved["rewards"], saved["info"]
-    states[1, 3:, 0] += 1e-3  # episode 2 parts at agent step 3
-    np.savez(tmp_path / "b" / "cartpole_swingup.npz", states=states, rewards=rewards, info=info)
-    assert digest.compare(tmp_path / "a", tmp_path / "b") == 1
-    assert "1 episodes part by > 1e-06 at agent step 3-3" in capsys.readouterr().out
+    def compare_nudged(episode: int, index: int, by: float) -> tuple[int, str]:
+        states = original["states"].copy()
+        states[episode, index:, 0] += by
+        np.savez(saved, **{**original, "states": states})
+        return digest.compare(a, b), capsys.readouterr().out
+
+    # rounding growth late in an episode is reported, not failed; a gap in the first steps fails
+    code, out = compare_nudged(1, 50, 1e-3)
+    assert code == 0 and "1 episodes part by > 1e-06 at agent step 51-51" in out
+    code, out = compare_nudged(1, 3, 1e-3)
+    assert code == 1 and "at agent step 4-4" in out
+    code, out = compare_nudged(0, 2, float("nan"))  # NaN is never agreement
+    assert code == 1 and "1 episodes part" in out and "first 10 steps inf" in out
+
+    assert digest.compare(a, tmp_path / "other_seed") == 1
+    assert "not the same rollouts (seed 1 vs 2)" in capsys.readouterr().out
+    saved.unlink()
+    (b / "x.npz").write_bytes((a / "cartpole_swingup.npz").read_bytes())
+    with pytest.raises(SystemExit, match="share no task"):
+        digest.compare(a, b)
+    with pytest.raises(SystemExit, match="is not a folder"):
+        digest.compare(a, tmp_path / "absent")
+
+
+def test_physics_digest_refuses_an_unknown_task_before_writing_anything(tmp_path, monkeypatch, capsys):
+    import pytest
+
+    digest = load_tool("physics_digest")
+    out = tmp_path / "digest"
+    for argv in (["--tasks", "cartpole_swingup,nosuch_task"], ["--tasks", ","], ["--episodes", "0"]):
+        monkeypatch.setattr(sys, "argv", ["physics_digest.py", *argv, "--out", str(out)])
+        with pytest.raises(SystemExit) as exited:
+            digest.main()
+        assert exited.value.code == 2 and not out.exists(), argv
+    err = capsys.readouterr().err
+    assert "unknown task 'nosuch_task'" in err and "--episodes 0: must be >= 1" in err

@@ -41,20 +41,27 @@ def experiment_action_repeat(task: str) -> int:
     return int(found.group(1))
 
 
-def split_task(task: str, domains) -> tuple[str, str]:
+def split_task(task: str, domains) -> tuple[str, str] | None:
     for domain in sorted(domains, key=len, reverse=True):  # ball_in_cup before ball
         if task.startswith(domain + "_"):
             return domain, task[len(domain) + 1 :]
-    sys.exit(f"physics_digest: unknown task {task!r}; tasks are domain_task, e.g. cartpole_swingup")
+    return None
+
+
+def suite_task(task: str) -> tuple[str, str] | None:
+    """``(domain, task)`` of a ``domain_task`` name in dm_control's suite, else None."""
+    from dm_control import suite  # noqa: PLC0415  (imported here: --compare does not need it)
+
+    found = split_task(task, {d for d, _ in suite.ALL_TASKS})
+    return found if found in set(suite.ALL_TASKS) else None
 
 
 def rollouts(task: str, action_repeat: int, episodes: int, seed: int, out: Path) -> dict:
-    import mujoco  # noqa: PLC0415  (imported here: --compare needs neither)
+    import mujoco  # noqa: PLC0415
     import numpy as np  # noqa: PLC0415
     from dm_control import suite  # noqa: PLC0415
 
-    domain, name = split_task(task, {d for d, _ in suite.ALL_TASKS})
-    env = suite.load(domain, name, task_kwargs={"random": seed})
+    env = suite.load(*suite_task(task), task_kwargs={"random": seed})
     rng = np.random.default_rng(seed)
     spec = env.action_spec()
     states, rewards = [], []
@@ -86,42 +93,59 @@ def rollouts(task: str, action_repeat: int, episodes: int, seed: int, out: Path)
         "mean_return": round(float(rewards.sum(1).mean()), 3),
         "rewarded_steps_per_episode": round(float((rewards > 0).sum(1).mean()), 3),
     }
-    np.savez(out / f"{task}.npz", states=states, rewards=rewards, info=json.dumps(info))
+    partial = out / f".{task}.npz.partial"  # replaced whole: an interrupted run leaves no half file
+    with partial.open("wb") as f:
+        np.savez(f, states=states, rewards=rewards, info=json.dumps(info))
+    partial.replace(out / f"{task}.npz")
     return info
 
 
+MATCHED = ("action_repeat", "episodes", "seed")  # what two runs must share to be compared
+
+
 def compare(a: Path, b: Path, first_steps: int = 10, tolerance: float = 1e-6) -> int:
-    """Print, per task in both folders, how far apart the two physics are; 1 if any task's
-    trajectories part within ``first_steps`` agent steps, else 0."""
+    """Print, per task, how far apart the two folders' physics are. 0 when every task is in
+    both, run alike, and no episode's trajectories part by more than ``tolerance`` within
+    ``first_steps`` agent steps (rounding differences may grow after that); else 1."""
     import numpy as np  # noqa: PLC0415
 
-    parted_early = 0
-    for path in sorted(a.glob("*.npz")):
-        if not (b / path.name).is_file():
-            print(f"{path.stem}: only in {a}")
+    for folder in (a, b):
+        if not folder.is_dir():
+            sys.exit(f"physics_digest: --compare {folder} is not a folder of this tool's output")
+    names = {f.name for f in a.glob("*.npz")}, {f.name for f in b.glob("*.npz")}
+    if not names[0] & names[1]:
+        sys.exit(f"physics_digest: {a} and {b} share no task (<task>.npz); nothing to compare")
+    failed = 0
+    for name in sorted(names[0] ^ names[1]):
+        print(f"{name[:-4]}: only in {a if name in names[0] else b}")
+        failed += 1
+    for name in sorted(names[0] & names[1]):
+        with np.load(a / name) as x, np.load(b / name) as y:
+            ix, iy = json.loads(str(x["info"])), json.loads(str(y["info"]))
+            sx, sy = x["states"], y["states"]
+        unlike = [f"{k} {ix[k]} vs {iy[k]}" for k in MATCHED if ix[k] != iy[k]]
+        if unlike or sx.shape != sy.shape:
+            why = ", ".join(unlike) or f"shape {sx.shape} vs {sy.shape}"
+            print(f"{name[:-4]}: not the same rollouts ({why})")
+            failed += 1
             continue
-        x, y = np.load(path), np.load(b / path.name)
-        ix, iy = json.loads(str(x["info"])), json.loads(str(y["info"]))
-        if x["states"].shape != y["states"].shape:
-            print(f"{path.stem}: the runs differ in shape {x['states'].shape} vs {y['states'].shape}")
-            parted_early += 1
-            continue
-        gap = np.abs(x["states"] - y["states"]).max(axis=2)  # (episode, step)
-        over = gap > tolerance
-        parted = [int(np.argmax(row)) for row in over if row.any()]
-        early = float(gap[:, :first_steps].max())
-        parted_early += early > tolerance
+        gap = np.abs(sx - sy).max(axis=2)  # (episode, step after which)
+        over = ~(gap <= tolerance)  # a NaN on either side counts as apart
+        parted = [int(np.argmax(row)) + 1 for row in over if row.any()]  # agent steps count from 1
+        head = gap[:, :first_steps]
+        early = float(np.where(np.isnan(head), np.inf, head).max())
+        failed += bool(over[:, :first_steps].any())
         where = (
             f" at agent step {min(parted)}-{max(parted)} (median {int(np.median(parted))})" if parted else ""
         )
         print(
-            f"{path.stem} (action repeat {ix['action_repeat']}, {gap.shape[0]} episodes of "
+            f"{name[:-4]} (action repeat {ix['action_repeat']}, {gap.shape[0]} episodes of "
             f"{gap.shape[1]} steps): largest state gap over the first {first_steps} steps {early:.1e}; "
             f"{len(parted)} episodes part by > {tolerance:g}{where}; mean return {ix['mean_return']} "
             f"(mujoco {ix['mujoco']}) vs {iy['mean_return']} (mujoco {iy['mujoco']}); rewarded steps "
             f"per episode {ix['rewarded_steps_per_episode']} vs {iy['rewarded_steps_per_episode']}"
         )
-    return 1 if parted_early else 0
+    return 1 if failed else 0
 
 
 def main() -> int:
@@ -137,10 +161,18 @@ def main() -> int:
     args = p.parse_args()
     if args.compare:
         return compare(*args.compare)
-    if args.episodes < 1 or (args.action_repeat is not None and args.action_repeat < 1):
-        p.error(f"--episodes {args.episodes} and --action-repeat {args.action_repeat} must be >= 1")
+    for flag, value, low in (("--episodes", args.episodes, 1), ("--seed", args.seed, 0)):
+        if value < low:
+            p.error(f"{flag} {value}: must be >= {low}")
+    if args.action_repeat is not None and args.action_repeat < 1:
+        p.error(f"--action-repeat {args.action_repeat}: must be >= 1")
     tasks = [t for t in args.tasks.split(",") if t]
-    repeats = [args.action_repeat or experiment_action_repeat(t) for t in tasks]  # all checked first
+    if not tasks:
+        p.error(f"--tasks {args.tasks!r} names no task; give domain_task names, e.g. {DEFAULT_TASKS}")
+    for task in tasks:  # every check before anything is written
+        if suite_task(task) is None:
+            p.error(f"--tasks: unknown task {task!r}; tasks are dm_control suite names, e.g. {DEFAULT_TASKS}")
+    repeats = [args.action_repeat or experiment_action_repeat(t) for t in tasks]
     args.out.mkdir(parents=True, exist_ok=True)
     for task, repeat in zip(tasks, repeats):
         print(json.dumps(rollouts(task, repeat, args.episodes, args.seed, args.out)), flush=True)
