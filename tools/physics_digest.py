@@ -41,19 +41,11 @@ def experiment_action_repeat(task: str) -> int:
     return int(found.group(1))
 
 
-def split_task(task: str, domains) -> tuple[str, str] | None:
-    for domain in sorted(domains, key=len, reverse=True):  # ball_in_cup before ball
-        if task.startswith(domain + "_"):
-            return domain, task[len(domain) + 1 :]
-    return None
-
-
 def suite_task(task: str) -> tuple[str, str] | None:
     """``(domain, task)`` of a ``domain_task`` name in dm_control's suite, else None."""
     from dm_control import suite  # noqa: PLC0415  (imported here: --compare does not need it)
 
-    found = split_task(task, {d for d, _ in suite.ALL_TASKS})
-    return found if found in set(suite.ALL_TASKS) else None
+    return next(((d, t) for d, t in suite.ALL_TASKS if f"{d}_{t}" == task), None)
 
 
 def rollouts(task: str, action_repeat: int, episodes: int, seed: int, out: Path) -> dict:
