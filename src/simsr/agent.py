@@ -28,7 +28,7 @@ from simsr.nn.encoder import Projection, make_trunk
 from simsr.nn.sac import Actor, Critic
 from simsr.nn.utils import soft_update
 from simsr.objectives import Latents, make_objective
-from simsr.updates import make_optimizers, make_strategy, step
+from simsr.updates import ValueAndRepresentation, make_optimizers, make_strategy, step
 
 SHIFT_PAD = 4  # DrQ's random shift: +-4 pixels at 84x84
 
@@ -191,7 +191,7 @@ class SimSRAgent(L.LightningModule):
         value = self.update_strategy.step(self, batch, optimizers, self.manual_backward)
 
         if every_schedule or update % self.cfg.actor.update_every == 0:  # train policy and temperature (SAC)
-            actor_loss, alpha_loss, actor_metrics = self.actor_loss(value.actor_features, value.actor_z)
+            actor_loss, alpha_loss, actor_metrics = self.actor_loss(*self.actor_inputs(batch, value))
             step([optimizers["actor"], optimizers["alpha"]], actor_loss + alpha_loss, self.manual_backward)
             self.last_actor_metrics = actor_metrics
 
@@ -206,6 +206,16 @@ class SimSRAgent(L.LightningModule):
             "critic_loss": value.critic_loss.detach(),
             "alpha": self.alpha.detach(),
         }
+
+    def actor_inputs(self, batch, value: ValueAndRepresentation) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor's input and its Q's latent: the features the update's steps were taken at,
+        or, where the strategy leaves them out (``sequential``), obs encoded anew by the encoder
+        those steps left, only on the updates that train the actor."""
+        if value.shared_features is not None:
+            return value.shared_features, value.shared_z
+        with torch.no_grad():
+            features = self.trunk_features(batch["obs"])
+            return features, self.projection(features)
 
     def sample_batch(self, dataloader_iter) -> dict[str, torch.Tensor]:
         """The next batch on the device, augmented as configured. The replay's batch holds each

@@ -28,8 +28,10 @@ class ValueAndRepresentation(NamedTuple):
 
     critic_loss: torch.Tensor
     metrics: dict[str, torch.Tensor]
-    actor_features: torch.Tensor  # trunk features of obs: the actor's input
-    actor_z: torch.Tensor  # the critic's latent of obs: what the actor's Q is taken at
+    # the trunk features of obs the steps were taken at (the actor's input) and their latent z
+    # (what the actor's Q is taken at); None where the strategy leaves obs to be encoded anew
+    shared_features: torch.Tensor | None
+    shared_z: torch.Tensor | None
 
 
 class EncoderUpdateStrategy:
@@ -98,8 +100,8 @@ class Summed(EncoderUpdateStrategy):
 
 class Sequential(EncoderUpdateStrategy):
     """``sequential``, the official code's flow: the critic steps, the batch is re-encoded for
-    the representation step, and obs once more (without gradient) for the actor. The
-    momentum encoder does not move within an update: its latents are computed once."""
+    the representation step, and obs once more (without gradient, by the agent) for the
+    actor. The momentum encoder does not move within an update: its latents are computed once."""
 
     def step(self, agent, batch, optimizers, backward):
         representation = representation_optimizers(optimizers)
@@ -111,9 +113,7 @@ class Sequential(EncoderUpdateStrategy):
         repr_loss, metrics = agent.objective(latents, batch)
         if trains(repr_loss, representation):
             step(representation, repr_loss, backward)
-        with torch.no_grad():
-            features = agent.trunk_features(batch["obs"])
-            return ValueAndRepresentation(critic_loss, metrics, features, agent.projection(features))
+        return ValueAndRepresentation(critic_loss, metrics, None, None)  # the actor re-encodes obs
 
 
 STRATEGIES: dict[EncoderUpdate, type[EncoderUpdateStrategy]] = {
