@@ -50,8 +50,8 @@ class Run:
 
 def method_label(run_name: str, task: str) -> str:
     """``run_name`` without its trailing ``seed<N>`` and its leading task:
-    ``cartpole_swingup/simsr/seed1`` -> ``simsr``; ``cartpole_swingup_states/none/seed1`` ->
-    ``states/none`` (the experiment's suffix after the task leads); a run_name of another shape
+    ``cartpole_swingup/simsr/seed1`` -> ``simsr``; ``cartpole_swingup_states/none-identity/seed1`` ->
+    ``states/none-identity`` (the experiment's suffix after the task leads); a run_name of another shape
     -> itself without the seed part."""
     parts = [p for p in run_name.split("/") if p]
     if len(parts) > 1 and SEED_PART.fullmatch(parts[-1]):
