@@ -47,7 +47,7 @@ def test_every_part_prints_an_ok_line_and_the_summary_says_so(check):
     assert result.returncode == 0
     summary = lines[-1]
     assert summary["ok"] and summary["failed"] == [] and summary["mode"] == "cpu"
-    assert summary["parts"] == dict.fromkeys(PARTS, True)
+    assert summary["parts"] == dict.fromkeys(PARTS, True) and summary["selected"] == PARTS
     # what the device tool brings back: the same lines, and the parts' logs
     assert (out / "gpu_check.jsonl").read_text().splitlines() == result.stdout.splitlines()
     assert (out / "gpu_check_logs.tar.gz").stat().st_size > 0
@@ -82,6 +82,45 @@ def test_a_part_that_cannot_run_still_prints_its_line_and_the_summary_fails(tmp_
     assert lines[-1]["failed"] == PARTS and not lines[-1]["ok"]
     assert result.returncode == 1
     assert len((out / "gpu_check.jsonl").read_text().splitlines()) == len(PARTS) + 1
+
+
+def test_a_selection_of_parts_runs_only_those_and_the_summary_counts_only_them(tmp_path):
+    """GPU_CHECK_PARTS (a second visit's rerun of what failed): install and the selected parts
+    print lines, the others none and are not counted as missing; the logs come back after every
+    part, not only at the end."""
+    result, lines, out = gpu_check(tmp_path, "--cpu", GPU_CHECK_BUDGET_S="0", GPU_CHECK_PARTS="device,render")
+    assert [line["part"] for line in lines] == ["install", "device", "render", "summary"]  # install: always
+    assert lines[-1]["selected"] == ["install", "device", "render"]
+    assert lines[-1]["failed"] == ["install", "device", "render"]
+    assert result.returncode == 1
+    assert (out / "gpu_check_logs.tar.gz").stat().st_size > 0
+
+
+def test_an_unknown_part_is_one_line_and_status_2(tmp_path):
+    result, lines, _ = gpu_check(tmp_path, "--cpu", GPU_CHECK_PARTS="device,trian")
+    assert result.returncode == 2 and lines == []
+    assert result.stderr.strip() == (
+        "gpu_check.sh: unknown part 'trian' in GPU_CHECK_PARTS; the choices are " + ",".join(PARTS)
+    )
+    assert not (tmp_path / "work").exists()
+
+
+def test_gathering_wheels_outside_the_project_interpreter_stops_before_writing(tmp_path):
+    """Without the trainer's packages (here: no site-packages at all) no version can be
+    pinned: one line naming the interpreter to use, status 1, no folder made."""
+    dest = tmp_path / "wheels"
+    result = subprocess.run(
+        [sys.executable, "-S", "tools/gather_gpu_wheels.py", "--dest", str(dest)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.startswith("gather_gpu_wheels: mujoco, mujoco-core, dm-control")
+    advice = "run it with the project's interpreter: .venv/bin/python tools/gather_gpu_wheels.py"
+    assert result.stderr.strip().endswith(advice)
+    assert result.stderr.count("\n") == 1
+    assert not dest.exists()
 
 
 def test_a_bad_argument_is_one_line_and_status_2(tmp_path):

@@ -208,6 +208,12 @@ def main(argv=None) -> None:
     p.add_argument("--dest", type=Path, default=REPO / "gpu_wheels")
     p.add_argument("--no-gl", action="store_true", help="skip the GL loader packages")
     args = p.parse_args(argv)
+    absent = [name for name in WHEELS + SDISTS if wanted_version(name) is None]
+    if absent:  # the versions come from this interpreter's packages: without them none is pinned
+        sys.exit(
+            f"gather_gpu_wheels: {', '.join(absent)} not installed for {sys.executable}; "
+            "run it with the project's interpreter: .venv/bin/python tools/gather_gpu_wheels.py"
+        )
     dest = args.dest.resolve()
     dest.mkdir(parents=True, exist_ok=True)
 

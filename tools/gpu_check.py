@@ -9,7 +9,7 @@ at tiny sizes on a CPU (the test of the check's plumbing). Parts, in order:
 
 - ``install``: the gathered wheels (``tools/gather_gpu_wheels.py``) into a folder the other
   parts find on ``PYTHONPATH``, unless the imports already work; on a GPU machine, the GL
-  loaders where ``ldconfig`` finds no ``libEGL.so.1``;
+  loaders where ``ldconfig`` lacks ``libEGL.so.1`` or both ``libOpenGL.so.0`` and ``libGL.so.1``;
 - ``device``: GPU, driver, torch, CUDA, cuDNN, the packages and the trainer's GPU switches;
 - ``render``: the OpenGL vendor and renderer a task renders with, ms per 84x84 frame, ms
   per env step (action repeat's physics steps and the frame);
@@ -307,9 +307,10 @@ def part_install(sizes: Sizes, work: Path, wheels: Path, site: Path) -> dict:
 
 def gl_loaders(debs: Path) -> str:
     """libglvnd's loaders (libEGL.so.1, libOpenGL.so.0) from the gathered packages, unpacked
-    into / where ldconfig finds none (the GPU machine starts bare each time)."""
+    into / where ldconfig lacks one (the GPU machine starts bare each time). PyOpenGL's EGL
+    platform loads libEGL.so.1 and then libOpenGL.so.0 or libGL.so.1."""
     listed = subprocess.run(["ldconfig", "-p"], capture_output=True, text=True).stdout
-    if "libEGL.so.1" in listed:
+    if "libEGL.so.1" in listed and ("libOpenGL.so.0" in listed or "libGL.so.1" in listed):
         return "present"
     packages = sorted(debs.glob("*.deb"))
     if not packages:
@@ -641,19 +642,21 @@ def line(part: str, ok: bool, seconds: float, **fields) -> dict:
     return {"part": part, "ok": ok, "seconds": round(seconds, 1), **fields}
 
 
-def summary(work: Path, mode: str) -> dict:
+def summary(work: Path, mode: str, selected: tuple[str, ...] = PARTS) -> dict:
+    """One line over the parts' lines: ok when every selected part has an ok line."""
     lines = []
     path = work / "gpu_check.jsonl"
     if path.exists():
         lines = [json.loads(text) for text in path.read_text().splitlines() if text.strip()]
     parts = {entry["part"]: entry["ok"] for entry in lines if entry.get("part") != "summary"}
-    missing = [p for p in PARTS if p not in parts]
+    missing = [p for p in selected if p not in parts]
     return line(
         "summary",
         bool(parts) and all(parts.values()) and not missing,
         sum(entry.get("seconds", 0) for entry in lines),
         mode=mode,
         parts=parts,
+        selected=list(selected),
         failed=[p for p, ok in parts.items() if not ok] + missing,
     )
 
@@ -683,11 +686,16 @@ def main(argv=None) -> None:
     p.add_argument("--wheels", type=Path, default=REPO / "gpu_wheels")
     p.add_argument("--site", type=Path, default=Path("/tmp/simsr_gpu_site"))
     p.add_argument("--summary", action="store_true", help="print the summary line of the parts so far")
+    p.add_argument("--parts", default=",".join(PARTS), help="with --summary: the parts that were to run")
     p.add_argument("--failed", metavar="PART", help="print the line of a part that left none")
     p.add_argument("--error", default="", help="with --failed: what happened")
     args = p.parse_args(argv)
     if args.summary:
-        print(json.dumps(summary(args.work, args.mode)))
+        selected = tuple(args.parts.split(","))
+        unknown = [part for part in selected if part not in PARTS]
+        if unknown:
+            p.error(f"unknown part {unknown[0]!r} in --parts; the choices are {','.join(PARTS)}")
+        print(json.dumps(summary(args.work, args.mode, selected)))
         return
     if args.failed:
         print(json.dumps(line(args.failed, False, 0.0, error=args.error)))

@@ -11,8 +11,10 @@
 # machines holds CUDA torch and lightning). GPU_CHECK_DIR: the work folder (default: a new one
 # under /tmp). GPU_CHECK_BUDGET_S: the seconds all parts may take together (default 540 on a
 # GPU, so that the summary comes before a 10-minute limit; 840 with --cpu); a part gets at most
-# what is left (the test of --cpu waits 870 s). Exit status: 0 when every part is ok, 1
-# otherwise, 2 for a bad argument.
+# what is left (the test of --cpu waits 870 s). GPU_CHECK_PARTS: the parts to run, comma-separated
+# (default: all; install always runs; load and resume read train's run, so a selection with
+# them names train too): a second visit runs only what the first one left failed. Exit status:
+# 0 when every selected part is ok, 1 otherwise, 2 for a bad argument.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 REPO=$PWD
@@ -24,6 +26,16 @@ for arg in "$@"; do
         *) echo "gpu_check.sh: unknown argument '$arg'; the choices are --cpu (or none)" >&2; exit 2 ;;
     esac
 done
+ALL_PARTS=(install device render update syncs train load resume exact_resume)
+IFS=, read -ra SELECTED <<<"${GPU_CHECK_PARTS:-$(IFS=,; echo "${ALL_PARTS[*]}")}"
+for part in "${SELECTED[@]}"; do
+    if [[ " ${ALL_PARTS[*]} " != *" $part "* ]]; then
+        echo "gpu_check.sh: unknown part '$part' in GPU_CHECK_PARTS; the choices are $(IFS=,; echo "${ALL_PARTS[*]}")" >&2
+        exit 2
+    fi
+done
+[[ " ${SELECTED[*]} " == *" install "* ]] || SELECTED=(install "${SELECTED[@]}")  # the others import its wheels
+PARTS_ARG=$(IFS=,; echo "${SELECTED[*]}")
 
 if [[ -n "${PYTHON:-}" ]]; then PY=$PYTHON
 elif [[ -x .venv/bin/python ]]; then PY=$REPO/.venv/bin/python
@@ -60,8 +72,15 @@ emit() {  # a JSON line: to stdout and the line files
     if [[ -n "${OUT:-}" ]]; then echo "$1" >>"$OUT/gpu_check.jsonl"; fi
 }
 
+save_logs() {  # after every part, so that a command killed at its limit still brings them back
+    if [[ -n "${OUT:-}" ]]; then
+        tar -czf "$OUT/gpu_check_logs.tar.gz" -C "$WORK" --exclude=site --exclude='*/checkpoints' . 2>/dev/null
+    fi
+}
+
 for entry in "${TIMEOUTS[@]}"; do
     part=${entry%%=*} limit=${entry#*=}
+    [[ ",$PARTS_ARG," == *",$part,"* ]] || continue
     left=$((BUDGET - (SECONDS - START) - 10))  # 10 s kept for the summary
     if ((left < 15)); then
         emit "$("$PY" tools/gpu_check.py --work "$WORK" --failed "$part" --error "not run: the check's ${BUDGET} s budget is spent")"
@@ -82,11 +101,10 @@ for entry in "${TIMEOUTS[@]}"; do
         fi
         emit "$("$PY" tools/gpu_check.py --work "$WORK" --failed "$part" --error "$why")"
     fi
+    save_logs
 done
 
-summary=$("$PY" tools/gpu_check.py --work "$WORK" --mode "$MODE" --summary)
+summary=$("$PY" tools/gpu_check.py --work "$WORK" --mode "$MODE" --summary --parts "$PARTS_ARG")
 emit "$summary"
-if [[ -n "${OUT:-}" ]]; then
-    tar -czf "$OUT/gpu_check_logs.tar.gz" -C "$WORK" --exclude=site --exclude='*/checkpoints' . 2>/dev/null
-fi
+save_logs
 [[ $summary == *'"part": "summary", "ok": true'* ]]
