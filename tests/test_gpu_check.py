@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+import tarfile
 
 import pytest
 import torch
@@ -20,10 +21,11 @@ PARTS = ["install", "device", "render", "update", "syncs", "train", "load", "res
 def gpu_check(tmp_path, *args, **env):
     out = tmp_path / "out"
     out.mkdir()
+    inherited = {k: v for k, v in os.environ.items() if not k.startswith("GPU_CHECK_")}
     result = subprocess.run(
         ["bash", "tools/gpu_check.sh", *args],
         cwd=REPO,
-        env={**os.environ, "GPU_CHECK_DIR": str(tmp_path / "work"), "OUT": str(out), **env},
+        env={**inherited, "GPU_CHECK_DIR": str(tmp_path / "work"), "OUT": str(out), **env},
         capture_output=True,
         text=True,
         timeout=870,
@@ -86,14 +88,45 @@ def test_a_part_that_cannot_run_still_prints_its_line_and_the_summary_fails(tmp_
 
 def test_a_selection_of_parts_runs_only_those_and_the_summary_counts_only_them(tmp_path):
     """GPU_CHECK_PARTS (a second visit's rerun of what failed): install and the selected parts
-    print lines, the others none and are not counted as missing; the logs come back after every
-    part, not only at the end."""
-    result, lines, out = gpu_check(tmp_path, "--cpu", GPU_CHECK_BUDGET_S="0", GPU_CHECK_PARTS="device,render")
+    print lines, in the check's order, each once; the others none, and are not counted as missing."""
+    parts = "render,device,render"
+    result, lines, _ = gpu_check(tmp_path, "--cpu", GPU_CHECK_BUDGET_S="0", GPU_CHECK_PARTS=parts)
     assert [line["part"] for line in lines] == ["install", "device", "render", "summary"]  # install: always
     assert lines[-1]["selected"] == ["install", "device", "render"]
     assert lines[-1]["failed"] == ["install", "device", "render"]
     assert result.returncode == 1
-    assert (out / "gpu_check_logs.tar.gz").stat().st_size > 0
+
+
+STOPS_THE_CHECK_AT_RENDER = """#!/bin/bash
+# stands in for python: `tools/gpu_check.py PART ... --work DIR ...` leaves PART's ok line, but
+# render kills the check itself (its parent's parent: the check -> timeout -> this), as the
+# device tool does to a command at its limit
+part=$2
+while (($#)); do [[ $1 == --work ]] && work=$2; shift; done
+if [[ $part == render ]]; then kill -9 "$(awk '{print $4}' /proc/$PPID/stat)"; exit 1; fi
+echo "{\\"part\\": \\"$part\\", \\"ok\\": true, \\"seconds\\": 0.0}" >"$work/$part.json"
+"""
+
+
+def test_a_check_killed_midway_still_returns_the_logs_of_the_parts_that_ended(tmp_path):
+    stub = tmp_path / "python"
+    stub.write_text(STOPS_THE_CHECK_AT_RENDER)
+    stub.chmod(0o755)
+    result, lines, out = gpu_check(tmp_path, "--cpu", PYTHON=str(stub), GPU_CHECK_PARTS="device,render,train")
+    assert result.returncode == -9, result.stderr
+    assert [line["part"] for line in lines] == ["install", "device"]
+    with tarfile.open(out / "gpu_check_logs.tar.gz") as logs:
+        names = set(logs.getnames())
+    assert {"./install.log", "./device.log"} <= names and "./render.log" not in names
+
+
+@pytest.mark.parametrize("parts", ["device render", ",device", "device,", "device\nrender"])
+def test_a_malformed_selection_is_one_line_and_status_2(tmp_path, parts):
+    result, lines, _ = gpu_check(tmp_path, "--cpu", GPU_CHECK_PARTS=parts)
+    assert result.returncode == 2 and lines == []
+    assert result.stderr.startswith("gpu_check.sh: GPU_CHECK_PARTS=") and result.stderr.count("\n") == 1
+    assert "is not a comma-separated list of parts; the choices are install,device," in result.stderr
+    assert not (tmp_path / "work").exists()
 
 
 def test_an_unknown_part_is_one_line_and_status_2(tmp_path):
@@ -110,7 +143,7 @@ def test_gathering_wheels_outside_the_project_interpreter_stops_before_writing(t
     pinned: one line naming the interpreter to use, status 1, no folder made."""
     dest = tmp_path / "wheels"
     result = subprocess.run(
-        [sys.executable, "-S", "tools/gather_gpu_wheels.py", "--dest", str(dest)],
+        [sys.executable, "-I", "-S", "tools/gather_gpu_wheels.py", "--dest", str(dest)],
         cwd=REPO,
         capture_output=True,
         text=True,

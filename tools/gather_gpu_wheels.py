@@ -12,7 +12,7 @@ that, for Linux x86_64 and that Python:
   here into a pure-Python wheel);
 - NVIDIA's EGL needs the GL vendor-neutral loaders (libglvnd: ``libEGL.so.1``, ``libOpenGL``);
   images without them get Debian's packages, ``gl/*.deb``, which the check unpacks only where
-  ``ldconfig`` finds no ``libEGL.so.1``.
+  ``ldconfig`` lacks ``libEGL.so.1`` or both ``libOpenGL.so.0`` and ``libGL.so.1``.
 
 dm_control's other requirements (glfw, labmaze, dm-tree) and mujoco's studio are not imported
 by the suite or the trainer: they stay behind, and the verification below imports the trainer

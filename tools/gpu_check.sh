@@ -27,14 +27,23 @@ for arg in "$@"; do
     esac
 done
 ALL_PARTS=(install device render update syncs train load resume exact_resume)
-IFS=, read -ra SELECTED <<<"${GPU_CHECK_PARTS:-$(IFS=,; echo "${ALL_PARTS[*]}")}"
-for part in "${SELECTED[@]}"; do
-    if [[ " ${ALL_PARTS[*]} " != *" $part "* ]]; then
-        echo "gpu_check.sh: unknown part '$part' in GPU_CHECK_PARTS; the choices are $(IFS=,; echo "${ALL_PARTS[*]}")" >&2
+CHOICES=$(IFS=,; echo "${ALL_PARTS[*]}")
+WANTED=${GPU_CHECK_PARTS:-$CHOICES}
+if ! [[ $WANTED =~ ^[a-z_]+(,[a-z_]+)*$ ]]; then
+    echo "gpu_check.sh: GPU_CHECK_PARTS=${WANTED@Q} is not a comma-separated list of parts; the choices are $CHOICES" >&2
+    exit 2
+fi
+IFS=, read -ra ASKED <<<"$WANTED"
+for part in "${ASKED[@]}"; do
+    if [[ ",$CHOICES," != *",$part,"* ]]; then
+        echo "gpu_check.sh: unknown part '$part' in GPU_CHECK_PARTS; the choices are $CHOICES" >&2
         exit 2
     fi
 done
-[[ " ${SELECTED[*]} " == *" install "* ]] || SELECTED=(install "${SELECTED[@]}")  # the others import its wheels
+SELECTED=()  # the check's order, each part once; install always (the others import its wheels)
+for part in "${ALL_PARTS[@]}"; do
+    [[ $part == install || ",$WANTED," == *",$part,"* ]] && SELECTED+=("$part")
+done
 PARTS_ARG=$(IFS=,; echo "${SELECTED[*]}")
 
 if [[ -n "${PYTHON:-}" ]]; then PY=$PYTHON
@@ -74,7 +83,8 @@ emit() {  # a JSON line: to stdout and the line files
 
 save_logs() {  # after every part, so that a command killed at its limit still brings them back
     if [[ -n "${OUT:-}" ]]; then
-        tar -czf "$OUT/gpu_check_logs.tar.gz" -C "$WORK" --exclude=site --exclude='*/checkpoints' . 2>/dev/null
+        tar -czf "$OUT/gpu_check_logs.partial.tar.gz" -C "$WORK" --exclude=site --exclude='*/checkpoints' . 2>/dev/null \
+            && mv -f "$OUT/gpu_check_logs.partial.tar.gz" "$OUT/gpu_check_logs.tar.gz"  # never a half-written one
     fi
 }
 
