@@ -26,7 +26,29 @@ for arg in "$@"; do
         *) echo "gpu_check.sh: unknown argument '$arg'; the choices are --cpu (or none)" >&2; exit 2 ;;
     esac
 done
-ALL_PARTS=(install device render update syncs train load resume exact_resume)
+
+if [[ -n "${PYTHON:-}" ]]; then PY=$PYTHON
+elif [[ -x .venv/bin/python ]]; then PY=$REPO/.venv/bin/python
+else PY=python3
+fi
+
+export MUJOCO_GL=${MUJOCO_GL:-egl}
+export PYTHONUNBUFFERED=1
+if [[ $MODE == gpu ]]; then
+    # NVIDIA's EGL where the image keeps its vendor file outside glvnd's default folders
+    nvidia_egl=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
+    if [[ -z "${__EGL_VENDOR_LIBRARY_FILENAMES:-}" && -f $nvidia_egl ]] \
+        && ! compgen -G "/usr/share/glvnd/egl_vendor.d/*nvidia*" >/dev/null; then
+        export __EGL_VENDOR_LIBRARY_FILENAMES=$nvidia_egl
+    fi
+    BUDGET=${GPU_CHECK_BUDGET_S:-540}
+    TIMEOUTS=(install=90 device=60 render=60 update=150 syncs=120 train=240 load=60 resume=120 exact_resume=240)
+else
+    # tiny sizes: each part takes seconds to a minute on an idle CPU; the limits only catch hangs
+    BUDGET=${GPU_CHECK_BUDGET_S:-840}
+    TIMEOUTS=(install=300 device=300 render=300 update=300 syncs=300 train=300 load=300 resume=300 exact_resume=300)
+fi
+ALL_PARTS=("${TIMEOUTS[@]%%=*}")  # the check's order
 CHOICES=$(IFS=,; echo "${ALL_PARTS[*]}")
 WANTED=${GPU_CHECK_PARTS:-$CHOICES}
 if ! [[ $WANTED =~ ^[a-z_]+(,[a-z_]+)*$ ]]; then
@@ -46,33 +68,12 @@ for part in "${ALL_PARTS[@]}"; do
 done
 PARTS_ARG=$(IFS=,; echo "${SELECTED[*]}")
 
-if [[ -n "${PYTHON:-}" ]]; then PY=$PYTHON
-elif [[ -x .venv/bin/python ]]; then PY=$REPO/.venv/bin/python
-else PY=python3
-fi
 WORK=${GPU_CHECK_DIR:-$(mktemp -d /tmp/gpu_check.XXXXXX)}
 mkdir -p "$WORK"
 WORK=$(cd "$WORK" && pwd)
 SITE=$WORK/site  # the installed wheels
 rm -f "$WORK/gpu_check.jsonl"
-
 export PYTHONPATH="$SITE:$REPO/src${PYTHONPATH:+:$PYTHONPATH}"
-export MUJOCO_GL=${MUJOCO_GL:-egl}
-export PYTHONUNBUFFERED=1
-if [[ $MODE == gpu ]]; then
-    # NVIDIA's EGL where the image keeps its vendor file outside glvnd's default folders
-    nvidia_egl=/usr/local/nvidia/share/glvnd/egl_vendor.d/10_nvidia.json
-    if [[ -z "${__EGL_VENDOR_LIBRARY_FILENAMES:-}" && -f $nvidia_egl ]] \
-        && ! compgen -G "/usr/share/glvnd/egl_vendor.d/*nvidia*" >/dev/null; then
-        export __EGL_VENDOR_LIBRARY_FILENAMES=$nvidia_egl
-    fi
-    BUDGET=${GPU_CHECK_BUDGET_S:-540}
-    TIMEOUTS=(install=90 device=60 render=60 update=150 syncs=120 train=240 load=60 resume=120 exact_resume=240)
-else
-    # tiny sizes: each part takes seconds to a minute on an idle CPU; the limits only catch hangs
-    BUDGET=${GPU_CHECK_BUDGET_S:-840}
-    TIMEOUTS=(install=300 device=300 render=300 update=300 syncs=300 train=300 load=300 resume=300 exact_resume=300)
-fi
 START=$SECONDS
 
 emit() {  # a JSON line: to stdout and the line files
